@@ -1,0 +1,1 @@
+"""SplatTalk pipeline stages and the `splattalk` command-line app."""

@@ -1,0 +1,105 @@
+"""The `splattalk` command-line app: one sub-command per pipeline stage.
+
+Each command parses its options, reads its section of `params.yaml` and calls the stage's
+`run`; bad input (an `InputError`) becomes a one-line message and exit status 2.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, TypeVar
+
+import typer
+
+from pipeline.errors import InputError
+from pipeline.params import DEFAULT_PARAMS
+
+app = typer.Typer(
+    help="SplatTalk: 3D question answering from posed RGB images. One command per stage.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+
+F = TypeVar("F", bound=Callable[..., object])
+
+ParamsOption = Annotated[
+    Path, typer.Option("--params", help="params file; the command reads its own section")
+]
+DeviceOption = Annotated[
+    str, typer.Option("--device", help="auto (CUDA when present) | cpu | cuda")
+]
+SeedOption = Annotated[
+    int | None, typer.Option("--seed", help="override the seed of this stage's params section")
+]
+
+
+def stage_command(name: str) -> Callable[[F], F]:
+    """Register a stage command whose `InputError`s print as one line and exit with status 2."""
+
+    def decorate(fn: F) -> F:
+        @functools.wraps(fn)
+        def wrapper(*args, **kwargs):
+            try:
+                return fn(*args, **kwargs)
+            except InputError as err:
+                typer.echo(f"splattalk {name}: error: {err}", err=True)
+                sys.exit(2)
+
+        app.command(name)(wrapper)
+        return fn
+
+    return decorate
+
+
+@stage_command("synth")
+def synth_command(
+    scenes_out: Annotated[Path, typer.Option(help="where scene folders are written")] = Path(
+        "data/scenes"
+    ),
+    qa_out: Annotated[Path, typer.Option(help="where the QA files are written")] = Path("data/qa"),
+    splits_out: Annotated[Path, typer.Option(help="where the split lists are written")] = Path(
+        "data/splits"
+    ),
+    params_file: ParamsOption = DEFAULT_PARAMS,
+    seed: SeedOption = None,
+) -> None:
+    """Procedural rooms in the ScanNet export layout, with ScanQA/SQA3D/MSQA questions."""
+    from pipeline import synth
+    from pipeline.params import load_section
+
+    params = load_section(synth.SynthParams, "synth", params_file)
+    if seed is not None:
+        params.seed = seed
+    synth.run(params, scenes_out, qa_out, splits_out)
+
+
+@stage_command("sample-frames")
+def sample_frames_command(
+    scenes_root: Annotated[
+        Path, typer.Option(help="a folder of scene folders in the ScanNet export layout")
+    ] = Path("data/scenes"),
+    out: Annotated[Path, typer.Option(help="where <scene>.zarr view stores are written")] = Path(
+        "data/views"
+    ),
+    scene: Annotated[
+        str | None, typer.Option(help="process only this scene folder under --scenes-root")
+    ] = None,
+    params_file: ParamsOption = DEFAULT_PARAMS,
+    seed: SeedOption = None,
+) -> None:
+    """F frames per scene, uniform over frames with a finite pose, into `<out>/<scene>.zarr`."""
+    from pipeline import sample_frames
+    from pipeline.params import load_section
+
+    params = load_section(sample_frames.SampleFramesParams, "sample_frames", params_file)
+    if seed is not None:
+        params.seed = seed
+    sample_frames.run(params, scenes_root, out, only_scene=scene)
+
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,58 @@
+"""The tiny-scene pipeline CI reruns: `dvc repro` in a temporary git clone of the project."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def sh(args: list[str], cwd: Path) -> str:
+    env = {
+        **os.environ,
+        "DVC_NO_ANALYTICS": "1",
+        "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
+        "GIT_AUTHOR_NAME": "ci",
+        "GIT_AUTHOR_EMAIL": "ci@localhost",
+        "GIT_COMMITTER_NAME": "ci",
+        "GIT_COMMITTER_EMAIL": "ci@localhost",
+    }
+    done = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True)
+    assert done.returncode == 0, f"{' '.join(args)} failed:\n{done.stdout}\n{done.stderr}"
+    return done.stdout + done.stderr
+
+
+@pytest.fixture(scope="module")
+def clone(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The project's tracked and untracked-but-not-ignored files, committed in a fresh repo."""
+    files = sh(["git", "ls-files", "-co", "--exclude-standard", "-z"], REPO).split("\0")
+    dest = tmp_path_factory.mktemp("clone") / "splattalk"
+    for name in filter(None, files):
+        if (REPO / name).is_file():
+            (dest / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(REPO / name, dest / name)
+    sh(["git", "init", "-q"], dest)
+    sh(["git", "add", "-A"], dest)
+    sh(["git", "commit", "-q", "-m", "clone"], dest)
+    return dest
+
+
+@pytest.mark.slow
+def test_dvc_repro_runs_the_dag_then_is_up_to_date(clone: Path):
+    sh(["dvc", "repro"], clone)
+    views = sorted((clone / "data" / "views").glob("*.zarr"))
+    scenes = sorted(p.name for p in (clone / "data" / "scenes").iterdir() if p.is_dir())
+    assert [v.stem for v in views] == scenes and scenes
+    assert (clone / "dvc.lock").is_file()
+    start = time.perf_counter()
+    out = sh(["dvc", "repro"], clone)
+    seconds = time.perf_counter() - start
+    assert "up to date" in out, out
+    print(f"cached dvc repro: {seconds:.2f} s")
