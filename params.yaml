@@ -3,8 +3,28 @@
 
 scenes_root: data/scenes  # a folder of scene folders in the ScanNet export layout
 
-synth:
+synth:  # procedural rooms for the demo and CI (not used with real ScanNet)
   seed: 0
+  n_train_scenes: 3
+  n_val_scenes: 2
+  frames_per_scene: 40
+  color_width: 320  # colour and depth at different resolutions, as in ScanNet
+  color_height: 240
+  depth_width: 160
+  depth_height: 120
+  fov_deg: 65.0  # horizontal field of view of both cameras
+  room_size_min: 4.0  # floor sides, metres
+  room_size_max: 7.0
+  room_height_min: 2.6
+  room_height_max: 3.0
+  objects_min: 4
+  objects_max: 10
+  stack_probability: 0.6  # chance a small object is put on a free table/desk/cabinet
+  camera_height_min: 1.5  # at least 1.5: the tallest stack is 1.45 m
+  camera_height_max: 1.9
+  questions_per_scene: 12  # per format
+  situations_per_scene: 2  # agent positions for SQA3D / MSQA
+  jpeg_quality: 95
 
 sample_frames:
   count: 16  # paper: 100 context views
