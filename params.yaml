@@ -32,3 +32,27 @@ sample_frames:
   vlm_size: 384  # LLaVA-OneVision SigLIP input, 384 x 384
   splat_height: 32  # paper: 32 x 32
   splat_width: 32
+
+make_tiny_vlm:  # the demo's randomly initialised LLaVA-OneVision (paper: LLaVA-OV-7B)
+  seed: 0
+  image_size: 384  # SigLIP so400m input; 384 // 14 = 27 -> the real 27x27 = 729-token grid
+  patch_size: 14
+  vision_hidden: 32  # paper (SigLIP so400m): 1152
+  vision_layers: 2  # paper: 26 (llava-hf drops SigLIP's last layer)
+  vision_heads: 2
+  vision_intermediate: 64
+  text_hidden: 64  # = D of the token store; paper (Qwen2-7B): 3584
+  text_layers: 2
+  text_heads: 4
+  text_kv_heads: 2
+  text_intermediate: 128
+  vocab_size: 600  # BPE target on the QA corpus
+  max_positions: 32768  # 44 x 729 = 32,076 visual tokens + the question
+
+extract_tokens:
+  model: data/models/tiny-llava-ov  # paper: a local copy of llava-hf/llava-onevision-qwen2-7b-ov-hf
+  revision: null  # pin a commit sha when model is a hub id
+  dtype: auto  # bf16 on CUDA, float32 on CPU
+  batch_size: 16  # paper: 64
+  codec: zstd  # none | zstd | blosc-zstd | blosc-lz4 (docs/tokens.md)
+  level: 1

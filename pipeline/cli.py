@@ -101,5 +101,51 @@ def sample_frames_command(
     sample_frames.run(params, scenes_root, out, only_scene=scene)
 
 
+@stage_command("make-tiny-vlm")
+def make_tiny_vlm_command(
+    corpus: Annotated[
+        Path, typer.Option(help="QA text for the tokenizer: a folder of JSON/JSONL/TXT, or a file")
+    ] = Path("data/qa"),
+    out: Annotated[Path, typer.Option(help="where the model directory is written")] = Path(
+        "data/models/tiny-llava-ov"
+    ),
+    params_file: ParamsOption = DEFAULT_PARAMS,
+    seed: SeedOption = None,
+) -> None:
+    """A random tiny LLaVA-OneVision (the real 27x27 token grid), tokenizer trained in code."""
+    from pipeline import tiny_vlm
+    from pipeline.params import load_section
+
+    params = load_section(tiny_vlm.TinyVLMParams, "make_tiny_vlm", params_file)
+    if seed is not None:
+        params.seed = seed
+    tiny_vlm.run(params, corpus, out)
+
+
+@stage_command("extract-tokens")
+def extract_tokens_command(
+    views: Annotated[Path, typer.Option(help="a folder of <scene>.zarr view stores")] = Path(
+        "data/views"
+    ),
+    out: Annotated[Path, typer.Option(help="where <scene>.zarr token stores are written")] = Path(
+        "data/tokens"
+    ),
+    model: Annotated[
+        str | None, typer.Option(help="model directory or hub id (default: the params' model)")
+    ] = None,
+    scene: Annotated[str | None, typer.Option(help="process only this scene")] = None,
+    params_file: ParamsOption = DEFAULT_PARAMS,
+    device: DeviceOption = "auto",
+) -> None:
+    """LLaVA-OneVision's visual tokens [F, 729, D] per scene; resumable; sharded under torchrun."""
+    from pipeline import extract_tokens
+    from pipeline.params import load_section
+
+    params = load_section(extract_tokens.ExtractTokensParams, "extract_tokens", params_file)
+    if model is not None:
+        params.model = model
+    extract_tokens.run(params, views, out, device=device, only_scene=scene)
+
+
 if __name__ == "__main__":
     app()
