@@ -56,3 +56,11 @@ extract_tokens:
   batch_size: 16  # paper: 64
   codec: zstd  # none | zstd | blosc-zstd | blosc-lz4 (docs/tokens.md)
   level: 1
+
+score:  # splattalk score and the evaluate stage (README "Scoring")
+  protocol: leo  # leo | chatscene | scanqa (ScanQA / SQA3D; MSQA always uses LLM-Match)
+  prediction_field: prediction
+  judge: data/models/tiny-llava-ov  # MSQA LLM-Match judge; MSR3D used GPT-4o
+  judge_revision: null  # pin a commit sha when judge is a hub id
+  judge_dtype: auto
+  judge_max_new_tokens: 16

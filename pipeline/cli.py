@@ -147,5 +147,47 @@ def extract_tokens_command(
     extract_tokens.run(params, views, out, device=device, only_scene=scene)
 
 
+@stage_command("score")
+def score_command(
+    dataset: Annotated[str, typer.Option(help="scanqa | sqa3d | msqa")],
+    predictions: Annotated[
+        Path, typer.Option(help="JSONL: one object per line with question_id and the prediction")
+    ],
+    annotations: Annotated[
+        Path,
+        typer.Option(
+            help="ScanQA's file, SQA3D's annotation file (v1_balanced_sqa_annotations_*) "
+            "or MSQA's file"
+        ),
+    ],
+    out: Annotated[Path, typer.Option(help="the metrics JSON file to write")],
+    prediction_field: Annotated[
+        str | None, typer.Option(help="the field holding the prediction (default: params')")
+    ] = None,
+    protocol: Annotated[
+        str | None,
+        typer.Option(help="leo | chatscene | scanqa: cleaning, EM rule, tokenizer (ScanQA/SQA3D)"),
+    ] = None,
+    judge: Annotated[
+        str | None, typer.Option(help="MSQA's LLM-Match judge: model dir or hub id")
+    ] = None,
+    skip_bad_lines: Annotated[
+        bool, typer.Option(help="skip lines that are not JSON objects (counted in the output)")
+    ] = False,
+    params_file: ParamsOption = DEFAULT_PARAMS,
+    device: DeviceOption = "auto",
+) -> None:
+    """Metrics of a predictions JSONL against a benchmark's annotations (values x100, plus n)."""
+    from pipeline.metrics import score
+    from pipeline.params import load_section
+
+    params = load_section(score.ScoreParams, "score", params_file)
+    overrides = {"prediction_field": prediction_field, "protocol": protocol, "judge": judge}
+    for name, value in overrides.items():
+        if value is not None:
+            setattr(params, name, value)
+    score.run(params, dataset, predictions, annotations, out, skip_bad_lines, device)
+
+
 if __name__ == "__main__":
     app()

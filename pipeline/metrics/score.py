@@ -1,0 +1,209 @@
+"""`splattalk score`: metrics of a predictions JSONL against a benchmark's annotation file.
+
+`score(...)` returns the DESIGN.md metric keys (values x100, plus `n`) with the protocol and
+bookkeeping; the CLI and the `evaluate` stage both call it, `run` also writes the JSON file.
+
+Protocols for ScanQA / SQA3D (see README "Scoring"): `leo` (LEO's cleaning and sequential
+matcher, n-gram scores without a tokenizer), `chatscene` (period strip + LEO's cleaning,
+"prediction in answers" EM, PTB-tokenized n-grams) and `scanqa` (the ScanQA script: raw-string
+EM@1, PTB-tokenized n-grams). MSQA is scored by LLM-Match with a judge model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from pipeline.atomic import atomic_path
+from pipeline.errors import InputError
+from pipeline.metrics import captions, llm_match
+from pipeline.metrics.cleaning import CLEANERS
+from pipeline.metrics.matching import MATCHERS
+from pipeline.metrics.readers import READERS, Predictions, Reference, read_predictions
+from pipeline.progress import StageTimer
+
+DATASETS = tuple(READERS)
+PROTOCOLS = tuple(CLEANERS)
+PTB_PROTOCOLS = {"chatscene", "scanqa"}  # LEO scores the cleaned strings untokenized
+
+
+@dataclasses.dataclass
+class ScoreParams:
+    """The `score` section of params.yaml (the judge is used for MSQA only)."""
+
+    protocol: str = "leo"  # leo | chatscene | scanqa
+    prediction_field: str = "prediction"
+    judge: str = "data/models/tiny-llava-ov"  # paper: a strong instruction-tuned LLM
+    judge_revision: str | None = None  # pin a commit sha when judge is a hub id
+    judge_dtype: str = "auto"  # bf16 on CUDA, float32 on CPU
+    judge_max_new_tokens: int = 16
+
+
+def _join(
+    predictions: Predictions, refs: dict[str, Reference], annotations: Path
+) -> list[tuple[str, Reference]]:
+    """(prediction, reference) in prediction-file order; an unknown question_id is an error."""
+    pairs = []
+    for qid, prediction in predictions.by_id.items():
+        if qid not in refs:
+            raise InputError(
+                f"{predictions.path}:{predictions.line_of[qid]}",
+                f"question_id {qid} is not in {annotations}",
+            )
+        pairs.append((prediction, refs[qid]))
+    return pairs
+
+
+def exact_match(
+    predictions: Sequence[str], answers: Sequence[Sequence[str]], protocol: str
+) -> dict[str, float | None]:
+    """EM@1 and EM@1-R (x100; EM@1-R None under `scanqa`) with the protocol's cleaning."""
+    clean, match = CLEANERS[protocol], MATCHERS[protocol]
+    flags = [
+        match(clean(p), [clean(a) for a in refs])
+        for p, refs in zip(predictions, answers, strict=True)
+    ]
+    em = 100.0 * sum(e for e, _ in flags) / len(flags)
+    refined = None if flags[0][1] is None else 100.0 * sum(bool(r) for _, r in flags) / len(flags)
+    return {"EM@1": em, "EM@1-R": refined}
+
+
+def caption_metrics(
+    predictions: Sequence[str], answers: Sequence[Sequence[str]], protocol: str
+) -> dict[str, Any]:
+    """BLEU-1..4, METEOR, ROUGE_L, CIDEr (x100) and SPICE (or why not) under the protocol."""
+    captions.meteor()  # start METEOR's slow JVM now; it loads while the rest is computed
+    clean = CLEANERS[protocol]
+    hyps = [clean(p) for p in predictions]
+    refs = [[clean(a) for a in answers_] for answers_ in answers]
+    if protocol in PTB_PROTOCOLS:
+        hyps, refs = captions.ptb_tokenize(hyps, refs)
+    spice, status = captions.spice_score(hyps, refs)
+    return {**captions.ngram_scores(hyps, refs), "SPICE": spice, "SPICE_status": status}
+
+
+def score(
+    dataset: str,
+    predictions: Path,
+    annotations: Path,
+    protocol: str = "leo",
+    *,
+    prediction_field: str = "prediction",
+    skip_bad_lines: bool = False,
+    judge: llm_match.Judge | None = None,
+    judge_name: str = "",
+) -> dict[str, Any]:
+    """The metrics of `predictions` (JSONL) joined on question_id with `annotations`.
+
+    ScanQA: EM@1, EM@1-R, BLEU-1..4, METEOR, ROUGE_L, CIDEr, SPICE; SQA3D: EM@1, EM@1-R;
+    MSQA: LLM-Match per merged column and Overall (needs `judge`, named `judge_name`).
+    Values x100; `n` = questions scored. CIDEr depends on the scored set: score a split at once.
+    """
+    if dataset not in READERS:
+        raise InputError(dataset, f"unknown dataset; choose one of {', '.join(DATASETS)}")
+    if protocol not in CLEANERS:
+        raise InputError(protocol, f"unknown protocol; choose one of {', '.join(PROTOCOLS)}")
+    refs = READERS[dataset](Path(annotations))
+    preds = read_predictions(Path(predictions), prediction_field, skip_bad_lines)
+    pairs = _join(preds, refs, Path(annotations))
+    texts = [p for p, _ in pairs]
+    answers = [r.answers for _, r in pairs]
+    metrics: dict[str, Any] = {"dataset": dataset}
+    # Empty after cleaning: LEO's refined match counts such a prediction as correct.
+    clean = CLEANERS["scanqa" if dataset == "msqa" else protocol]
+    if dataset == "msqa":
+        if judge is None:
+            raise ValueError("MSQA is scored by LLM-Match: pass a judge")
+        # MSR3D grades against the first ground-truth answer.
+        items = [llm_match.Item(r.question, p, r.answers[0], r.type) for p, r in pairs]
+        metrics |= {
+            "protocol": "llm-match",
+            "judge": judge_name,
+            "judge_prompt_sha256": llm_match.prompt_sha256(),
+        }
+        metrics |= llm_match.llm_match(items, judge)
+    else:
+        metrics |= {"protocol": protocol, **exact_match(texts, answers, protocol)}
+        if dataset == "scanqa":
+            metrics |= caption_metrics(texts, answers, protocol)
+    return metrics | {
+        "n": len(pairs),
+        "unanswered": len(refs) - len(pairs),
+        "empty_predictions": sum(not clean(p).strip() for p in texts),
+        "bad_lines": len(preds.bad_lines),
+        "bad_line_numbers": preds.bad_lines,
+    }
+
+
+def write_metrics(metrics: dict[str, Any], out: Path) -> None:
+    """The metrics as indented JSON, written atomically."""
+    with atomic_path(out) as tmp:
+        tmp.write_text(json.dumps(metrics, indent=2) + "\n")
+
+
+def summary(metrics: dict[str, Any]) -> str:
+    """The headline numbers for the stage's closing line."""
+    if metrics["dataset"] == "msqa":
+        overall = metrics["LLM-Match"]["Overall"]
+        parts = [f"LLM-Match {overall:.2f}", f"{metrics['parse_failures']} unparsed marks"]
+    else:
+        parts = [
+            f"{key} {metrics[key]:.2f}"
+            for key in ("EM@1", "EM@1-R", "CIDEr")
+            if metrics.get(key) is not None
+        ]
+    parts.append(f"protocol {metrics['protocol']}")
+    if metrics["bad_lines"]:
+        lines = ", ".join(map(str, metrics["bad_line_numbers"][:10]))
+        plural = "s" if metrics["bad_lines"] > 1 else ""
+        parts.append(f"{metrics['bad_lines']} bad line{plural} skipped ({lines})")
+    return "; ".join(parts)
+
+
+def _lazy_judge(params: ScoreParams, device: str) -> llm_match.Judge:
+    """The params' judge, loaded at its first call (after the inputs have been checked)."""
+
+    @functools.cache
+    def loaded() -> llm_match.Judge:
+        from pipeline.metrics.judge import load_judge
+
+        return load_judge(
+            params.judge,
+            params.judge_revision,
+            device,
+            params.judge_dtype,
+            params.judge_max_new_tokens,
+        )
+
+    return lambda prompt: loaded()(prompt)
+
+
+def run(
+    params: ScoreParams,
+    dataset: str,
+    predictions: Path,
+    annotations: Path,
+    out: Path,
+    skip_bad_lines: bool = False,
+    device: str = "auto",
+) -> dict[str, Any]:
+    """Score, write `out` (JSON) atomically and print the summary line; returns the metrics."""
+    timer = StageTimer("score", "questions")
+    judge = _lazy_judge(params, device) if dataset == "msqa" else None
+    metrics = score(
+        dataset,
+        predictions,
+        annotations,
+        params.protocol,
+        prediction_field=params.prediction_field,
+        skip_bad_lines=skip_bad_lines,
+        judge=judge,
+        judge_name=params.judge,
+    )
+    write_metrics(metrics, out)
+    timer.summary(metrics["n"], extra=summary(metrics))
+    return metrics
