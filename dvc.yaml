@@ -46,3 +46,45 @@ stages:
       - extract_tokens
     outs:
       - data/tokens
+
+  train-ae:
+    cmd: >-
+      splattalk train-ae --tokens data/tokens --split data/splits/scannetv2_train.txt
+      --out data/ae --live reports/train_ae
+    deps:
+      - data/tokens
+      - data/splits/scannetv2_train.txt
+      - pipeline/autoencoder.py
+      - pipeline/token_loader.py
+      - pipeline/train_ae.py
+      - pipeline/zarr_store.py
+    params:
+      - train_ae
+    outs:
+      - data/ae/model.safetensors
+      - data/ae/config.json
+    metrics:
+      - data/ae/metrics.json:
+          cache: false
+      - reports/train_ae/metrics.json:
+          cache: false
+    plots:
+      - reports/train_ae/plots/metrics:
+          x: step
+          cache: false
+
+  encode-targets:
+    cmd: splattalk encode-targets --tokens data/tokens --ae data/ae --out data/targets
+    deps:
+      - data/tokens
+      - data/ae/model.safetensors
+      - data/ae/config.json
+      - pipeline/autoencoder.py
+      - pipeline/encode_targets.py
+      - pipeline/token_loader.py
+      - pipeline/zarr_store.py
+    params:
+      - encode_targets
+    outs:
+      - data/targets:
+          persist: true

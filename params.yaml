@@ -57,6 +57,24 @@ extract_tokens:
   codec: zstd  # none | zstd | blosc-zstd | blosc-lz4 (docs/tokens.md)
   level: 1
 
+train_ae:  # one autoencoder over the training scenes: D -> C on the unit sphere -> D
+  encoder_dims: [128, 64, 32]  # paper: [2048, 1024, 512, 256] (D -> 2048 ... -> C = 256)
+  decoder_dims: [64, 128]  # paper: [512, 1024, 2048] (C -> 512 ... -> D)
+  lr: 1.0e-3  # paper: 1e-4 (AdamW)
+  weight_decay: 0.01  # paper: torch's AdamW default, 0.01
+  batch_size: 256  # paper: 256 (per rank under torchrun)
+  epochs: 30  # paper: 100
+  frames_per_scene: 20  # paper: 20 random frames per scene (0 = all)
+  heldout_fraction: 0.1  # paper: 90/10 scene split (here seeded, at least one scene)
+  buffer_frames: 8  # frames whose tokens are shuffled together
+  eval_batch_size: 4096
+  read_workers: 2  # zarr reader threads (8 or so on a GPU node)
+  threads: 1  # torch intra-op threads (0 = torch default); paper widths: 0
+  seed: 0
+
+encode_targets:
+  batch_frames: 16  # frames per forward pass
+
 score:  # splattalk score and the evaluate stage (README "Scoring")
   protocol: leo  # leo | chatscene | scanqa (ScanQA / SQA3D; MSQA always uses LLM-Match)
   prediction_field: prediction

@@ -147,6 +147,56 @@ def extract_tokens_command(
     extract_tokens.run(params, views, out, device=device, only_scene=scene)
 
 
+@stage_command("train-ae")
+def train_ae_command(
+    tokens: Annotated[Path, typer.Option(help="a folder of <scene>.zarr token stores")] = Path(
+        "data/tokens"
+    ),
+    out: Annotated[
+        Path, typer.Option(help="where model.safetensors, config.json, metrics.json go")
+    ] = Path("data/ae"),
+    split: Annotated[
+        Path | None, typer.Option(help="a ScanNet split file: train only on the scenes it lists")
+    ] = None,
+    live: Annotated[Path, typer.Option(help="dvclive folder for the loss curves")] = Path(
+        "reports/train_ae"
+    ),
+    params_file: ParamsOption = DEFAULT_PARAMS,
+    device: DeviceOption = "auto",
+    seed: SeedOption = None,
+) -> None:
+    """One autoencoder over the training scenes' tokens: D -> C on the unit sphere -> D."""
+    from pipeline import train_ae
+    from pipeline.params import load_section
+
+    params = load_section(train_ae.TrainAEParams, "train_ae", params_file)
+    if seed is not None:
+        params.seed = seed
+    train_ae.run(params, tokens, out, split_file=split, live_dir=live, device=device)
+
+
+@stage_command("encode-targets")
+def encode_targets_command(
+    tokens: Annotated[Path, typer.Option(help="a folder of <scene>.zarr token stores")] = Path(
+        "data/tokens"
+    ),
+    ae: Annotated[Path, typer.Option(help="the autoencoder folder train-ae wrote")] = Path(
+        "data/ae"
+    ),
+    out: Annotated[Path, typer.Option(help="where <scene>.zarr code stores are written")] = Path(
+        "data/targets"
+    ),
+    params_file: ParamsOption = DEFAULT_PARAMS,
+    device: DeviceOption = "auto",
+) -> None:
+    """Every frame's tokens -> codes [F, 27, 27, C] on the unit sphere (language-field targets)."""
+    from pipeline import encode_targets
+    from pipeline.params import load_section
+
+    params = load_section(encode_targets.EncodeTargetsParams, "encode_targets", params_file)
+    encode_targets.run(params, tokens, ae, out, device=device)
+
+
 @stage_command("score")
 def score_command(
     dataset: Annotated[str, typer.Option(help="scanqa | sqa3d | msqa")],
@@ -187,6 +237,40 @@ def score_command(
         if value is not None:
             setattr(params, name, value)
     score.run(params, dataset, predictions, annotations, out, skip_bad_lines, device)
+
+
+@stage_command("select-tokens")
+def select_tokens_command(
+    gaussians: Annotated[Path, typer.Option(help="a folder of <scene>.parquet Gaussians")] = Path(
+        "data/gaussians"
+    ),
+    tokens: Annotated[
+        Path, typer.Option(help="a folder of <scene>.zarr token stores (the frames sampler)")
+    ] = Path("data/tokens"),
+    ae: Annotated[Path, typer.Option(help="the autoencoder folder (the entropy sampler)")] = Path(
+        "data/ae"
+    ),
+    out: Annotated[Path, typer.Option(help="where <scene>.parquet selections are written")] = Path(
+        "data/selected"
+    ),
+    sampler: Annotated[
+        str | None,
+        typer.Option(help="entropy | fps | random | density | frames (default: params' sampler)"),
+    ] = None,
+    scene: Annotated[str | None, typer.Option(help="process only this scene")] = None,
+    params_file: ParamsOption = DEFAULT_PARAMS,
+    device: DeviceOption = "auto",
+    seed: SeedOption = None,
+) -> None:
+    """The K = min(n_blocks, N // 729) x 729 tokens of each scene, by the top-level `sampler`."""
+    from pipeline import select_tokens
+    from pipeline.params import load_section
+
+    params = load_section(select_tokens.SelectTokensParams, "select_tokens", params_file)
+    if seed is not None:
+        params.seed = seed
+    sampler = sampler or select_tokens.read_sampler(params_file)
+    select_tokens.run(params, sampler, gaussians, tokens, ae, out, device=device, only_scene=scene)
 
 
 if __name__ == "__main__":

@@ -47,10 +47,13 @@ def clone(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.mark.slow
 def test_dvc_repro_runs_the_dag_then_is_up_to_date(clone: Path):
     sh(["dvc", "repro"], clone)
-    views = sorted((clone / "data" / "views").glob("*.zarr"))
-    scenes = sorted(p.name for p in (clone / "data" / "scenes").iterdir() if p.is_dir())
-    assert [v.stem for v in views] == scenes and scenes
+    data = clone / "data"
+    scenes = sorted(p.name for p in (data / "scenes").iterdir() if p.is_dir())
+    assert scenes
+    for per_scene in ("views", "tokens", "targets"):
+        assert sorted(v.stem for v in (data / per_scene).glob("*.zarr")) == scenes, per_scene
     assert (clone / "dvc.lock").is_file()
+    assert "heldout_cosine" in sh(["dvc", "metrics", "show"], clone)
     start = time.perf_counter()
     out = sh(["dvc", "repro"], clone)
     seconds = time.perf_counter() - start

@@ -1,0 +1,172 @@
+"""The `train-ae` and `encode-targets` stages on synthetic low-rank token stores."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import zarr
+
+from pipeline.autoencoder import load_autoencoder
+from pipeline.encode_targets import EncodeTargetsParams
+from pipeline.encode_targets import run as encode_targets
+from pipeline.errors import InputError
+from pipeline.train_ae import TrainAEParams
+from pipeline.train_ae import run as train_ae
+from pipeline.zarr_store import create_tokens
+
+D, RANK, FRAMES = 64, 8, 4
+ATTRS = {"model": "synthetic", "revision": None, "vision_feature_layer": -1, "grid": [27, 27]}
+# 3 training scenes x 4 frames x 729 tokens = 34 steps of 256 per epoch
+PARAMS = TrainAEParams(
+    encoder_dims=[256, 128, 64, 32],
+    decoder_dims=[64, 128, 256],
+    lr=3e-3,
+    epochs=6,
+    frames_per_scene=0,
+    heldout_fraction=0.25,
+    seed=0,
+)
+
+
+def low_rank_stores(root: Path, scenes: int, frames: int = FRAMES, dim: int = D) -> Path:
+    """Scenes whose tokens are z @ W (z in R^8, one W for all) plus noise of 5 %."""
+    rng = np.random.default_rng(0)
+    basis = rng.standard_normal((RANK, dim)) / np.sqrt(RANK)
+    for scene in range(scenes):
+        tokens = rng.standard_normal((frames, 729, RANK)) @ basis
+        tokens += 0.05 * rng.standard_normal(tokens.shape)
+        ids = np.arange(frames, dtype=np.int64) * 7 + scene
+        array = create_tokens(
+            root / f"scene{scene:04d}_00.zarr", frames, 729, dim, ids, ATTRS, "zstd", 1
+        )
+        array[...] = tokens.astype(np.float16)
+    return root
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """These models are tiny: one intra-op thread is faster, and immune to a busy machine."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def digest(root: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("ae")
+    low_rank_stores(root / "tokens", scenes=4)
+    train_ae(PARAMS, root / "tokens", root / "ae", live_dir=root / "live", device="cpu")
+    return root
+
+
+def test_heldout_cosine_on_low_rank_data(trained: Path):
+    metrics = json.loads((trained / "ae" / "metrics.json").read_text())
+    assert metrics["heldout_by"] == "scenes" and len(metrics["heldout_scenes"]) == 1
+    assert len(metrics["train_scenes"]) == 3
+    assert metrics["heldout_cosine"] > 0.95, metrics
+    assert metrics["heldout_relative_mse"] < 0.1, metrics
+    curve = (trained / "live" / "plots" / "metrics" / "train" / "loss.tsv").read_text()
+    assert len(curve.splitlines()) == PARAMS.epochs + 1  # header + one row per epoch
+
+
+def test_two_runs_with_one_seed_are_identical(tmp_path: Path):
+    low_rank_stores(tmp_path / "tokens", scenes=2, frames=2)
+    params = dataclasses.replace(PARAMS, epochs=2)
+    for run in ("a", "b"):
+        train_ae(params, tmp_path / "tokens", tmp_path / run, live_dir=tmp_path / f"live_{run}")
+    assert digest(tmp_path / "a") == digest(tmp_path / "b")
+    assert digest(tmp_path / "live_a") == digest(tmp_path / "live_b")
+    train_ae(dataclasses.replace(params, seed=1), tmp_path / "tokens", tmp_path / "c")
+    assert (
+        digest(tmp_path / "c")["model.safetensors"] != digest(tmp_path / "a")["model.safetensors"]
+    )
+
+
+def test_split_file_and_single_scene_holds_out_frames(tmp_path: Path):
+    low_rank_stores(tmp_path / "tokens", scenes=3, frames=3)
+    split = tmp_path / "train.txt"
+    split.write_text("scene0001_00\n")
+    params = dataclasses.replace(PARAMS, epochs=1)
+    metrics = train_ae(params, tmp_path / "tokens", tmp_path / "ae", split_file=split)
+    assert metrics["heldout_by"] == "frames"
+    assert metrics["heldout_scenes"] == metrics["train_scenes"] == ["scene0001_00"]
+    assert metrics["heldout_tokens"] == 729 and metrics["train_tokens_per_epoch"] == 2 * 729
+
+
+def test_encode_targets_writes_unit_codes_for_every_frame(trained: Path):
+    written = encode_targets(EncodeTargetsParams(batch_frames=3), trained / "tokens",
+                             trained / "ae", trained / "targets", device="cpu")  # fmt: skip
+    assert len(written) == 4
+    model = load_autoencoder(trained / "ae")
+    group = zarr.open_group(trained / "targets" / "scene0002_00.zarr", mode="r")
+    codes, ids = group["codes"][...], group["frame_ids"][...]
+    assert codes.dtype == np.float16 and codes.shape == (FRAMES, 27, 27, 32)
+    assert ids.tolist() == [2, 9, 16, 23]
+    np.testing.assert_allclose(np.linalg.norm(codes.astype(np.float32), axis=-1), 1, atol=2e-3)
+    tokens = zarr.open_group(trained / "tokens" / "scene0002_00.zarr")["tokens"][1]
+    with torch.no_grad():
+        expected = model.encode(torch.from_numpy(tokens).float()).numpy()
+    np.testing.assert_allclose(codes[1].reshape(729, 32), expected, atol=1e-3)
+    before = digest(trained / "targets")
+    assert encode_targets(EncodeTargetsParams(batch_frames=3), trained / "tokens",
+                          trained / "ae", trained / "targets", device="cpu") == []  # fmt: skip
+    assert digest(trained / "targets") == before
+    assert not [p for p in (trained / "targets").iterdir() if p.name.startswith(".")]
+
+
+def test_encode_targets_drops_scenes_whose_tokens_are_gone(trained: Path, tmp_path: Path):
+    tokens = tmp_path / "tokens"
+    shutil.copytree(trained / "tokens" / "scene0001_00.zarr", tokens / "scene0001_00.zarr")
+    shutil.copytree(trained / "tokens" / "scene0003_00.zarr", tokens / "scene0003_00.zarr")
+    encode_targets(EncodeTargetsParams(), tokens, trained / "ae", tmp_path / "targets")
+    shutil.rmtree(tokens / "scene0003_00.zarr")
+    assert encode_targets(EncodeTargetsParams(), tokens, trained / "ae", tmp_path / "targets") == []
+    assert [p.name for p in (tmp_path / "targets").iterdir()] == ["scene0001_00.zarr"]
+
+
+def test_encode_targets_rejects_tokens_of_another_width(trained: Path, tmp_path: Path):
+    low_rank_stores(tmp_path / "tokens", scenes=1, frames=1, dim=32)
+    with pytest.raises(InputError, match="expects D=64") as err:
+        encode_targets(EncodeTargetsParams(), tmp_path / "tokens", trained / "ae", tmp_path / "t")
+    assert "\n" not in str(err.value) and not (tmp_path / "t").exists()
+
+
+SCRIPT = """
+import sys
+from pathlib import Path
+from pipeline.train_ae import TrainAEParams, run
+params = TrainAEParams(encoder_dims=[32, 16], decoder_dims=[16], epochs=2, frames_per_scene=0)
+run(params, Path(sys.argv[1]), Path(sys.argv[2]), device="cpu")
+"""
+
+
+@pytest.mark.slow
+def test_ddp_under_torchrun_on_cpu(tmp_path: Path):
+    low_rank_stores(tmp_path / "tokens", scenes=3, frames=3)
+    (tmp_path / "ddp.py").write_text(SCRIPT)
+    script, tokens, out = (str(tmp_path / name) for name in ("ddp.py", "tokens", "ae"))
+    command = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", script]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    subprocess.run([*command, tokens, out], check=True, env=env, capture_output=True, timeout=120)
+    metrics = json.loads((tmp_path / "ae" / "metrics.json").read_text())
+    assert metrics["train_tokens_per_epoch"] == 6 * 729 and metrics["heldout_tokens"] == 3 * 729
+    assert load_autoencoder(tmp_path / "ae").config.in_dim == D
