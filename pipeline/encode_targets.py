@@ -19,9 +19,9 @@ import zarr
 from pipeline.atomic import atomic_path, output_root
 from pipeline.autoencoder import WEIGHTS, Autoencoder, load_autoencoder
 from pipeline.errors import InputError
-from pipeline.extract_tokens import Shard, _prune, _remove_leftovers, device_for_rank
 from pipeline.fingerprint import fingerprint
 from pipeline.progress import StageTimer, console, track
+from pipeline.sharding import Shard, device_for_rank, prune_stale
 from pipeline.token_loader import (
     frame_grid,
     open_token_stores,
@@ -113,11 +113,10 @@ def run(
     written, frames = [], 0
     with output_root(out):
         if shard.rank == 0:  # `out` persists across DVC runs: drop scenes whose tokens are gone
-            for scene in _prune(Path(out), {scene_id(s) for s in all_stores}):
+            for scene in prune_stale(Path(out), {scene_id(s) for s in all_stores}):
                 console.print(f"removed stale targets {scene}.zarr", highlight=False)
         for store in track(stores, "encoding targets"):
             target = Path(out) / store.path.name
-            _remove_leftovers(Path(out), scene_id(store))
             expected = fingerprint(
                 STORE_VERSION, dataclasses.asdict(params), weights, store_identity(store)
             )

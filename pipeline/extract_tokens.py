@@ -11,8 +11,6 @@ sharded by rank: rank r of W takes scenes[r::W].
 from __future__ import annotations
 
 import dataclasses
-import os
-import shutil
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -26,7 +24,7 @@ from pipeline.atomic import atomic_path, output_root
 from pipeline.errors import InputError
 from pipeline.fingerprint import fingerprint
 from pipeline.progress import StageTimer, console, track
-from pipeline.runtime import resolve_device
+from pipeline.sharding import Shard, device_for_rank, prune_stale
 from pipeline.views import open_views
 from pipeline.zarr_store import CODECS, STORE_VERSION, create_tokens, store_fingerprint
 
@@ -41,22 +39,6 @@ class ExtractTokensParams:
     batch_size: int = 16  # frames per forward pass
     codec: str = "zstd"  # none | zstd | blosc-zstd | blosc-lz4 (docs/tokens.md)
     level: int = 1  # codec level: Zstd(1) keeps ~1.08x at near-uncompressed speed
-
-
-@dataclasses.dataclass(frozen=True)
-class Shard:
-    """This process's slice of the scenes: rank r of `world` takes scenes[r::world]."""
-
-    rank: int = 0
-    world: int = 1
-
-    @classmethod
-    def from_env(cls) -> Shard:
-        """RANK / WORLD_SIZE as torchrun sets them; one process by default."""
-        rank, world = int(os.environ.get("RANK", "0")), int(os.environ.get("WORLD_SIZE", "1"))
-        if not 0 <= rank < world:
-            raise ValueError(f"RANK {rank} is outside WORLD_SIZE {world}")
-        return cls(rank, world)
 
 
 def scene_stores(views_dir: Path, only_scene: str | None = None) -> list[Path]:
@@ -80,30 +62,6 @@ def views_identity(views: zarr.Group) -> str:
     if own:
         return f"views:{own}"
     return fingerprint(views["frame_ids"][...], views["rgb_vlm"][...])
-
-
-def device_for_rank(device: str) -> torch.device:
-    """`--device` resolved; under torchrun each process takes GPU LOCAL_RANK."""
-    resolved = resolve_device(device)
-    if resolved.type == "cuda" and resolved.index is None and "LOCAL_RANK" in os.environ:
-        return torch.device("cuda", int(os.environ["LOCAL_RANK"]))
-    return resolved
-
-
-def _remove_leftovers(out: Path, scene: str) -> None:
-    """Temporaries a killed run left for `scene` (atomic_path names them `.<name>.tmp-<pid>`)."""
-    for tmp in out.glob(f".{scene}.zarr.tmp-*"):
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
-def _prune(out: Path, keep: set[str]) -> list[str]:
-    """Remove finished token stores whose scene no longer has views (DVC `persist` outputs)."""
-    gone = []
-    for store in sorted(out.glob("*.zarr")):
-        if not store.name.startswith(".") and store.stem not in keep:
-            shutil.rmtree(store)
-            gone.append(store.stem)
-    return gone
 
 
 def _batches(rgb_vlm: zarr.Array, batch_size: int) -> Iterator[tuple[int, np.ndarray]]:
@@ -179,11 +137,10 @@ def run(
     written, skipped, frames, nonfinite = [], 0, 0, 0
     with output_root(out):
         if shard.rank == 0 and only_scene is None:
-            for scene in _prune(out, {s.stem for s in stores}):
+            for scene in prune_stale(out, {s.stem for s in stores}):
                 console.print(f"removed stale token store {scene}.zarr", highlight=False)
         for views_path in track(mine, "extracting tokens"):
             scene = views_path.stem
-            _remove_leftovers(out, scene)
             views = open_views(views_path)
             target = out / f"{scene}.zarr"
             expected = fingerprint(

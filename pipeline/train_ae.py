@@ -32,9 +32,9 @@ from pipeline.autoencoder import (
     save_autoencoder,
 )
 from pipeline.errors import InputError
-from pipeline.extract_tokens import device_for_rank
 from pipeline.progress import StageTimer, console, track
 from pipeline.runtime import seed_everything
+from pipeline.sharding import device_for_rank
 from pipeline.token_loader import (
     TokenLoader,
     count_tokens,

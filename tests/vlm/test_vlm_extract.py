@@ -13,6 +13,7 @@ import zarr
 from pipeline import extract_tokens as stage
 from pipeline import vlm
 from pipeline.errors import InputError
+from pipeline.sharding import Shard
 from pipeline.zarr_store import open_tokens
 
 SCENES = ["scene0000_00", "scene0001_00"]
@@ -119,10 +120,10 @@ def test_scenes_are_sharded_by_rank(
     out = tmp_path / "tokens"
     monkeypatch.setenv("WORLD_SIZE", "2")
     monkeypatch.setenv("RANK", "1")
-    assert stage.Shard.from_env() == stage.Shard(1, 2)
+    assert Shard.from_env() == Shard(1, 2)
     one = stage.run(params(tiny_dir), views_dir, out, device="cpu")
     assert [p.stem for p in one] == ["scene0001_00"]
-    zero = stage.run(params(tiny_dir), views_dir, out, device="cpu", shard=stage.Shard(0, 2))
+    zero = stage.run(params(tiny_dir), views_dir, out, device="cpu", shard=Shard(0, 2))
     assert [p.stem for p in zero] == ["scene0000_00", "scene0002_00"]
 
 
