@@ -273,5 +273,109 @@ def select_tokens_command(
     select_tokens.run(params, sampler, gaussians, tokens, ae, out, device=device, only_scene=scene)
 
 
+@stage_command("answer")
+def answer_command(
+    qa: Annotated[Path, typer.Option(help="folder of QA files")] = Path("data/qa"),
+    selected: Annotated[Path, typer.Option(help="<scene>.parquet selected tokens")] = Path(
+        "data/selected"
+    ),
+    gaussians: Annotated[Path, typer.Option(help="<scene>.parquet Gaussians")] = Path(
+        "data/gaussians"
+    ),
+    ae: Annotated[Path, typer.Option(help="autoencoder directory")] = Path("data/ae"),
+    tokens: Annotated[Path, typer.Option(help="token stores (frames baseline)")] = Path(
+        "data/tokens"
+    ),
+    lora_dir: Annotated[
+        Path, typer.Option("--lora", help="LoRA adapter (used when lora.enabled)")
+    ] = Path("data/lora"),
+    out: Annotated[Path, typer.Option(help="where <dataset>.jsonl are written")] = Path(
+        "data/answers"
+    ),
+    params_file: ParamsOption = DEFAULT_PARAMS,
+    device: DeviceOption = "auto",
+) -> None:
+    """Answer each dataset's questions from the selected 3D tokens; sharded under torchrun."""
+    from pipeline import answer, finetune
+    from pipeline.params import load_section
+
+    params = load_section(answer.AnswerParams, "answer", params_file)
+    lora = load_section(finetune.LoraParams, "lora", params_file)
+    answer.run(
+        params,
+        qa,
+        selected,
+        gaussians,
+        ae,
+        tokens,
+        out,
+        device=device,
+        lora_dir=lora_dir if lora.enabled else None,
+    )
+
+
+@stage_command("finetune")
+def finetune_command(
+    qa: Annotated[Path, typer.Option(help="folder of QA files")] = Path("data/qa"),
+    selected: Annotated[Path, typer.Option(help="selected tokens")] = Path("data/selected"),
+    gaussians: Annotated[Path, typer.Option(help="Gaussians")] = Path("data/gaussians"),
+    ae: Annotated[Path, typer.Option(help="autoencoder directory")] = Path("data/ae"),
+    tokens: Annotated[Path, typer.Option(help="token stores (frames baseline)")] = Path(
+        "data/tokens"
+    ),
+    out: Annotated[Path, typer.Option(help="where the adapter is written")] = Path("data/lora"),
+    params_file: ParamsOption = DEFAULT_PARAMS,
+    device: DeviceOption = "auto",
+    seed: SeedOption = None,
+) -> None:
+    """LoRA on the LLM, trained on the training questions with the same 3D tokens."""
+    from pipeline import answer, finetune
+    from pipeline.params import load_section
+
+    lora = load_section(finetune.LoraParams, "lora", params_file)
+    if seed is not None:
+        lora.seed = seed
+    params = load_section(answer.AnswerParams, "answer", params_file)
+    finetune.run(lora, params, qa, selected, gaussians, ae, tokens, out, device=device)
+
+
+@stage_command("ask")
+def ask_command(
+    question: Annotated[str, typer.Argument(help="the question")],
+    scene: Annotated[str, typer.Option(help="a processed scene id")],
+    near: Annotated[str | None, typer.Option(help="x,y,z centre of a ball (metres)")] = None,
+    radius: Annotated[float | None, typer.Option(help="ball radius (metres)")] = None,
+    box: Annotated[str | None, typer.Option(help="x0,y0,z0,x1,y1,z1")] = None,
+    instruction: Annotated[str, typer.Option(help="text after the question")] = "",
+    selected: Annotated[Path, typer.Option(help="selected tokens")] = Path("data/selected"),
+    gaussians: Annotated[Path, typer.Option(help="Gaussians")] = Path("data/gaussians"),
+    ae: Annotated[Path, typer.Option(help="autoencoder directory")] = Path("data/ae"),
+    tokens: Annotated[Path, typer.Option(help="token stores (frames baseline)")] = Path(
+        "data/tokens"
+    ),
+    lora_dir: Annotated[Path, typer.Option("--lora", help="LoRA adapter")] = Path("data/lora"),
+    params_file: ParamsOption = DEFAULT_PARAMS,
+    device: DeviceOption = "auto",
+) -> None:
+    """Answer one question about a processed scene (optionally only about a region of it)."""
+    from pipeline import answer, ask, finetune
+    from pipeline.params import load_section
+    from pipeline.sharding import device_for_rank
+
+    params = load_section(answer.AnswerParams, "answer", params_file)
+    lora = load_section(finetune.LoraParams, "lora", params_file)
+    region = ask.parse_region(near, radius, box)
+    answerer = answer.load_answerer(
+        params,
+        selected,
+        gaussians,
+        ae,
+        tokens,
+        device_for_rank(device),
+        lora_dir if lora.enabled else None,
+    )
+    typer.echo(ask.ask(answerer, scene, question, region, instruction))
+
+
 if __name__ == "__main__":
     app()

@@ -284,8 +284,26 @@ class VLM:
         **kwargs: Any,
     ) -> str:
         """Greedy text from `prompt` with `visual` blocks ([T, D] each, or [n, T, D]) spliced in."""
-        embeds = self.prompt_embeddings(prompt, visual)[None]
-        mask = torch.ones(embeds.shape[:2], dtype=torch.long, device=self.device)
+        embeds = self.prompt_embeddings(prompt, visual)
+        return self.generate_from_embeddings([embeds], max_new_tokens, **kwargs)[0]
+
+    @torch.inference_mode()
+    def generate_from_embeddings(
+        self, embeds: Sequence[torch.Tensor], max_new_tokens: int = 32, **kwargs: Any
+    ) -> list[str]:
+        """Greedy text for a batch of prompts given as input embeddings [L_i, D].
+
+        Left-padded to the longest (zeros, masked out), so every prompt ends where its
+        answer starts; `use_cache` and other `generate` options pass through `kwargs`.
+        """
+        longest = max(e.shape[0] for e in embeds)
+        batch = torch.zeros(
+            len(embeds), longest, self.hidden_size, device=self.device, dtype=self.dtype
+        )
+        mask = torch.zeros(len(embeds), longest, dtype=torch.long, device=self.device)
+        for row, e in enumerate(embeds):
+            batch[row, longest - e.shape[0] :] = e.to(self.device, self.dtype)
+            mask[row, longest - e.shape[0] :] = 1
         eos = self.tokenizer.convert_tokens_to_ids("<|im_end|>")
         options = {
             "do_sample": False,
@@ -294,9 +312,9 @@ class VLM:
         }
         options.update(kwargs)
         new = self.model.generate(
-            inputs_embeds=embeds, attention_mask=mask, max_new_tokens=max_new_tokens, **options
+            inputs_embeds=batch, attention_mask=mask, max_new_tokens=max_new_tokens, **options
         )
-        return self.tokenizer.decode(new[0], skip_special_tokens=True).strip()
+        return [t.strip() for t in self.tokenizer.batch_decode(new, skip_special_tokens=True)]
 
 
 # --------------------------------------------------------------------------------------------

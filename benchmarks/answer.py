@@ -1,0 +1,80 @@
+"""Answering speed: questions/s and prompt prefill time for 1 and 44 visual blocks.
+
+CPU: the tiny demo model (`--tiny DIR`). GPU (when present): randomly initialised models
+of the real 0.5B and 7B configs, KV cache on versus off (the released code runs without).
+
+    python -m benchmarks.answer --tiny data/models/tiny-llava-ov [--sizes 0.5b 7b]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from pipeline import vlm as vlm_module
+from pipeline.prompting import TOKENS_PER_BLOCK, question_embeddings, split_blocks
+
+QUESTION = "What color is the chair next to the table?"
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+
+
+def measure(vlm: vlm_module.VLM, n_blocks: int, new_tokens: int, use_cache: bool) -> dict:
+    """Prefill seconds (one forward over the prompt) and questions/s for `new_tokens`."""
+    blocks = split_blocks(torch.randn(n_blocks * TOKENS_PER_BLOCK, vlm.hidden_size))
+    embeds = question_embeddings(vlm, QUESTION, blocks)
+    with torch.inference_mode():
+        vlm.model(inputs_embeds=embeds[None])  # warm-up
+        _sync(vlm.device)
+        start = time.perf_counter()
+        vlm.model(inputs_embeds=embeds[None])
+        _sync(vlm.device)
+        prefill = time.perf_counter() - start
+    start = time.perf_counter()
+    vlm.generate_from_embeddings(
+        [embeds], new_tokens, use_cache=use_cache, min_new_tokens=new_tokens
+    )
+    _sync(vlm.device)
+    seconds = time.perf_counter() - start
+    return {"tokens": len(embeds), "prefill_s": prefill, "questions_per_s": 1 / seconds}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tiny", default="data/models/tiny-llava-ov")
+    parser.add_argument("--blocks", type=int, nargs="+", default=[1, 44])
+    parser.add_argument("--new-tokens", type=int, default=8)
+    parser.add_argument("--sizes", nargs="*", default=["0.5b", "7b"])
+    args = parser.parse_args()
+    rows = []
+    tiny = vlm_module.VLM.load(args.tiny, device="cpu")
+    for n in args.blocks:
+        rows.append(("tiny", "cpu", n, True, measure(tiny, n, args.new_tokens, True)))
+    if torch.cuda.is_available():
+        device = torch.device("cuda")
+        for size in args.sizes:
+            config = vlm_module.known_config(size)
+            model = vlm_module.random_model(config, seed=0, dtype=torch.bfloat16, device=device)
+            big = vlm_module.VLM(model, tiny.tokenizer, tiny.normalisation, name=f"random-{size}")
+            big.image_token_id = tiny.image_token_id  # the tiny tokenizer's placeholder id
+            for n in args.blocks:
+                for cache in (True, False):
+                    rows.append((size, "cuda", n, cache, measure(big, n, args.new_tokens, cache)))
+            del model, big
+            torch.cuda.empty_cache()
+    print("| model | device | blocks | prompt tokens | KV cache | prefill s | questions/s |")
+    print("|---|---|---|---|---|---|---|")
+    for name, dev, n, cache, r in rows:
+        print(
+            f"| {name} | {dev} | {n} | {r['tokens']} | {'on' if cache else 'off'} | "
+            f"{r['prefill_s']:.3f} | {r['questions_per_s']:.3f} |"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,151 @@
+"""The optional `finetune` stage: a peft LoRA on the LLM, trained on the training questions.
+
+Each example is the answer stage's own prompt (the scene's selected 3D tokens as blocks,
+then the question and instruction) followed by the first ground-truth answer and
+`<|im_end|>`; the loss is on those answer tokens only. LoRA goes on every linear layer of
+the language model (q, k, v, o, gate, up, down in Qwen2; not the vision tower, the
+projector or lm_head), as the released train.py. bf16 autocast and gradient checkpointing
+on CUDA. The adapter is saved with `save_pretrained` (safetensors + JSON) in `data/lora/`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import random
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from pipeline.answer import AnswerParams, load_answerer
+from pipeline.atomic import atomic_path
+from pipeline.errors import InputError
+from pipeline.progress import StageTimer, track
+from pipeline.prompting import pad_right, training_example, user_text
+from pipeline.qa_readers import Question, read_dataset
+from pipeline.runtime import seed_everything
+from pipeline.sharding import device_for_rank
+from pipeline.vlm import VLM
+
+
+@dataclasses.dataclass
+class LoraParams:
+    """The `lora` section of params.yaml (train.py's LoRA defaults; DER's lr)."""
+
+    enabled: bool = False
+    r: int = 16
+    alpha: int = 64
+    dropout: float = 0.05
+    lr: float = 1e-5
+    epochs: int = 1
+    batch_size: int = 1
+    weight_decay: float = 0.0
+    split: str = "train"
+    seed: int = 0
+
+
+def language_linear_layers(model: nn.Module) -> list[str]:
+    """Names of every nn.Linear inside the language model, lm_head excluded."""
+    llm = model.get_decoder()
+    prefix = next(name for name, module in model.named_modules() if module is llm)
+    return [f"{prefix}.{name}" for name, m in llm.named_modules() if isinstance(m, nn.Linear)]
+
+
+def add_lora(vlm: VLM, params: LoraParams) -> nn.Module:
+    """Wrap the VLM's model in a trainable peft LoRA; the base weights stay frozen."""
+    from peft import LoraConfig, get_peft_model
+
+    config = LoraConfig(
+        r=params.r,
+        lora_alpha=params.alpha,
+        lora_dropout=params.dropout,
+        bias="none",
+        target_modules=language_linear_layers(vlm.model),
+        task_type="CAUSAL_LM",
+    )
+    return get_peft_model(vlm.model, config)
+
+
+def merge_adapter(vlm: VLM, lora_dir: Path) -> None:
+    """Load the adapter saved in `lora_dir` and merge it into the VLM's weights."""
+    from peft import PeftModel
+
+    lora_dir = Path(lora_dir)
+    if not (lora_dir / "adapter_config.json").is_file():
+        raise InputError(lora_dir, "no LoRA adapter here (adapter_config.json; run finetune)")
+    wrapped = PeftModel.from_pretrained(vlm.model, lora_dir)
+    vlm.model = wrapped.merge_and_unload().eval()
+
+
+def examples(questions: list[Question]) -> list[Question]:
+    """The questions that can teach: those with at least one ground-truth answer."""
+    return [q for q in questions if q.answers]
+
+
+def run(
+    params: LoraParams,
+    answer: AnswerParams,
+    qa_dir: Path,
+    selected_dir: Path,
+    gaussians_dir: Path,
+    ae_dir: Path,
+    tokens_dir: Path,
+    out: Path,
+    device: str = "auto",
+) -> Path:
+    """Train the adapter on `params.split`'s questions of `answer.datasets`; save it to `out`."""
+    if params.batch_size < 1 or params.epochs < 1:
+        raise InputError("params.yaml [lora]", "batch_size and epochs must be at least 1")
+    timer = StageTimer("finetune", "examples")
+    seed_everything(params.seed)
+    train = [
+        (dataset, q)
+        for dataset in answer.datasets
+        for q in examples(read_dataset(dataset, qa_dir, params.split, answer.files))
+    ]
+    if not train:
+        raise InputError(qa_dir, f"no {params.split} questions with answers to train on")
+    torch_device = device_for_rank(device)
+    answerer = load_answerer(answer, selected_dir, gaussians_dir, ae_dir, tokens_dir, torch_device)
+    vlm = answerer.vlm
+    for scene in sorted({q.scene_id for _, q in train}):
+        answerer.sources.check(scene)
+    blocks = {s: answerer.sources.blocks(s, torch_device) for s in {q.scene_id for _, q in train}}
+    model = add_lora(vlm, params)
+    cuda = torch_device.type == "cuda"
+    if cuda:
+        model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(trainable, lr=params.lr, weight_decay=params.weight_decay)
+    order = random.Random(params.seed)
+    model.train()
+    steps, total = 0, 0.0
+    for _ in track(range(params.epochs), "fine-tuning (epochs)"):
+        order.shuffle(train)
+        for start in range(0, len(train), params.batch_size):
+            batch = [
+                training_example(
+                    vlm,
+                    user_text(q, answer.instructions.get(dataset, "")),
+                    blocks[q.scene_id],
+                    q.answers[0],
+                )
+                for dataset, q in train[start : start + params.batch_size]
+            ]
+            embeds, mask, labels = pad_right(batch)
+            with torch.autocast(torch_device.type, torch.bfloat16, enabled=cuda):
+                loss = model(inputs_embeds=embeds, attention_mask=mask, labels=labels).loss
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            steps += 1
+            total += loss.item()
+    model.eval()
+    with atomic_path(out) as tmp:
+        model.save_pretrained(tmp)
+    timer.summary(
+        len(train) * params.epochs,
+        f"{steps} steps, mean loss {total / steps:.3f}, "
+        f"{sum(p.numel() for p in trainable)} LoRA parameters -> {out}",
+    )
+    return Path(out)

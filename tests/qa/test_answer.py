@@ -1,0 +1,110 @@
+"""The answer stage with the tiny model: one line per question, resumable, clear errors."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline import answer
+from pipeline.errors import InputError
+from pipeline.qa_readers import read_dataset
+
+DATASETS = ["scanqa", "sqa3d", "msqa"]
+
+
+def _params(tiny_dir: Path, **overrides) -> answer.AnswerParams:
+    return answer.AnswerParams(model=str(tiny_dir), max_new_tokens=4, batch_size=8, **overrides)
+
+
+def _run(params, qa_dir: Path, art, out: Path) -> list[Path]:
+    return answer.run(params, qa_dir, art.selected, art.gaussians, art.ae, art.tokens, out)
+
+
+def _lines(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_one_line_per_question_then_up_to_date(tiny_dir: Path, qa_dir: Path, artifacts, tmp_path):
+    out = tmp_path / "answers"
+    written = _run(_params(tiny_dir, datasets=DATASETS), qa_dir, artifacts, out)
+    assert sorted(p.name for p in written) == [f"{d}.jsonl" for d in sorted(DATASETS)]
+    for dataset in DATASETS:
+        questions = read_dataset(dataset, qa_dir, "val")
+        lines = _lines(out / f"{dataset}.jsonl")
+        assert [line["question_id"] for line in lines] == [q.question_id for q in questions]
+        for line, q in zip(lines, questions, strict=True):
+            assert line["question"] == q.text and line["answers"] == list(q.answers)
+            assert isinstance(line["prediction"], str)
+            assert ("type" in line) == (dataset == "msqa")
+    before = (out / "scanqa.jsonl").read_bytes()
+    assert _run(_params(tiny_dir, datasets=DATASETS), qa_dir, artifacts, out) == []
+    assert (out / "scanqa.jsonl").read_bytes() == before
+    assert not list(out.glob(".*.part-*"))
+
+
+def test_resumes_from_a_part_file(tiny_dir: Path, qa_dir: Path, artifacts, tmp_path: Path):
+    params = _params(tiny_dir, datasets=["scanqa"])
+    full = tmp_path / "full"
+    _run(params, qa_dir, artifacts, full)
+    lines = (full / "scanqa.jsonl").read_text().splitlines()
+    header = json.dumps({"fingerprint": (full / ".scanqa.fingerprint").read_text().strip()})
+    resumed = tmp_path / "resumed"
+    resumed.mkdir()
+    fake = dict(json.loads(lines[0]), prediction="kept from the first run")
+    part = [header, json.dumps(fake), '{"torn']  # a crash tore the last line
+    (resumed / ".scanqa.jsonl.part-0-of-1").write_text("\n".join(part))
+    _run(params, qa_dir, artifacts, resumed)
+    got = _lines(resumed / "scanqa.jsonl")
+    assert got[0]["prediction"] == "kept from the first run"
+    assert [json.dumps(g) for g in got[1:]] == lines[1:]
+
+
+def test_frames_baseline_answers_from_the_token_store(
+    tiny_dir: Path, qa_dir: Path, artifacts, tmp_path: Path, selected_writer
+):
+    from pipeline.zarr_store import create_tokens
+
+    art = artifacts
+    frames = tmp_path / "selected"
+    tokens = tmp_path / "tokens"
+    for scene in {q.scene_id for q in read_dataset("scanqa", qa_dir, "val")}:
+        store = create_tokens(tokens / f"{scene}.zarr", 2, 729, 64, np.arange(2), {}, "none", 0)
+        store[...] = np.ones((2, 729, 64), np.float16)
+        selected_writer(frames / f"{scene}.parquet", np.arange(729) * 2, "frames", 1)
+    out = tmp_path / "answers"
+    answer.run(
+        _params(tiny_dir, datasets=["scanqa"]),
+        qa_dir,
+        frames,
+        tmp_path / "none",
+        art.ae,
+        tokens,
+        out,
+    )
+    assert len(_lines(out / "scanqa.jsonl")) == len(read_dataset("scanqa", qa_dir, "val"))
+
+
+def test_a_scene_without_gaussians_is_a_clear_error(
+    tiny_dir: Path, qa_dir: Path, artifacts, tmp_path: Path
+):
+    art = artifacts
+    gaussians = tmp_path / "gaussians"
+    shutil.copytree(art.gaussians, gaussians)
+    scene = read_dataset("scanqa", qa_dir, "val")[0].scene_id
+    (gaussians / f"{scene}.parquet").unlink()
+    out = tmp_path / "answers"
+    with pytest.raises(InputError, match=f"scene {scene} has no processed Gaussians"):
+        answer.run(
+            _params(tiny_dir, datasets=["scanqa"]),
+            qa_dir,
+            art.selected,
+            gaussians,
+            art.ae,
+            art.tokens,
+            out,
+        )
+    assert not (out / "scanqa.jsonl").exists()

@@ -1,0 +1,82 @@
+"""The prompt builder: exactly n_blocks x 729 visual rows where the placeholders were."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.errors import InputError
+from pipeline.prompting import (
+    TOKENS_PER_BLOCK,
+    frame_tokens,
+    question_embeddings,
+    read_selected,
+    split_blocks,
+    training_example,
+)
+from pipeline.vlm import VLM
+from pipeline.zarr_store import create_tokens
+
+D = 64  # the tiny VLM's hidden size (conftest)
+
+
+@pytest.fixture(scope="module")
+def vlm(tiny_dir: Path) -> VLM:
+    return VLM.load(str(tiny_dir))
+
+
+@pytest.mark.parametrize("n_blocks", [1, 3])
+def test_visual_rows_replace_the_placeholders_and_nothing_else(vlm: VLM, n_blocks: int) -> None:
+    blocks = split_blocks(torch.randn(n_blocks * TOKENS_PER_BLOCK, D))
+    text = "What color is the desk?\nAnswer the question using a single word or phrase."
+    embeds = question_embeddings(vlm, text, blocks)
+    ids = vlm.tokenizer(vlm.chat_prompt(text, n_blocks), add_special_tokens=False)["input_ids"]
+    where = [i for i, t in enumerate(ids) if t == vlm.image_token_id]
+    assert where == list(range(where[0], where[0] + n_blocks))  # consecutive placeholders
+    assert embeds.shape == (len(ids) - n_blocks + n_blocks * TOKENS_PER_BLOCK, D)
+    text_ids = torch.tensor([t for t in ids if t != vlm.image_token_id])
+    text_rows = vlm.model.get_input_embeddings()(text_ids)
+    start, stop = where[0], where[0] + n_blocks * TOKENS_PER_BLOCK
+    torch.testing.assert_close(embeds[start:stop], torch.cat(blocks))
+    torch.testing.assert_close(torch.cat([embeds[:start], embeds[stop:]]), text_rows)
+
+
+def test_training_labels_cover_the_answer_only(vlm: VLM) -> None:
+    blocks = split_blocks(torch.randn(TOKENS_PER_BLOCK, D))
+    embeds, labels = training_example(vlm, "What color is the desk?", blocks, "blue")
+    answer = vlm.tokenizer("blue<|im_end|>", add_special_tokens=False)["input_ids"]
+    assert len(embeds) == len(labels)
+    assert labels[-len(answer) :].tolist() == answer
+    assert (labels[: -len(answer)] == -100).all()
+
+
+def test_batched_generation_matches_one_by_one(vlm: VLM) -> None:
+    torch.manual_seed(0)
+    embeds = [
+        question_embeddings(vlm, q, split_blocks(5 * torch.randn(TOKENS_PER_BLOCK, D)))
+        for q in ("What color is the desk?", "How many chairs are there in the room?")
+    ]
+    one = [vlm.generate_from_embeddings([e], 6)[0] for e in embeds]
+    assert vlm.generate_from_embeddings(embeds, 6) == one
+    assert vlm.generate_from_embeddings(embeds, 6, use_cache=False) == one
+
+
+def test_selected_must_hold_n_blocks_x_729_rows(tmp_path: Path, selected_writer) -> None:
+    path = selected_writer(tmp_path / "s.parquet", np.arange(700), "entropy", 1)
+    with pytest.raises(InputError, match="700 rows, but n_blocks 1 needs 729"):
+        read_selected(path)
+    with pytest.raises(InputError, match="no selected tokens"):
+        read_selected(tmp_path / "missing.parquet")
+
+
+def test_frames_baseline_reads_frame_x_729_plus_token(tmp_path: Path) -> None:
+    tokens = np.random.default_rng(0).normal(size=(3, TOKENS_PER_BLOCK, D)).astype(np.float16)
+    store = create_tokens(tmp_path / "t.zarr", 3, TOKENS_PER_BLOCK, D, np.arange(3), {}, "none", 0)
+    store[...] = tokens
+    ids = np.array([2 * TOKENS_PER_BLOCK + 5, 7, TOKENS_PER_BLOCK])
+    out = frame_tokens(tmp_path / "t.zarr", ids, D)
+    expected = np.stack([tokens[2, 5], tokens[0, 7], tokens[1, 0]]).astype(np.float32)
+    np.testing.assert_array_equal(out.numpy(), expected)
