@@ -58,7 +58,7 @@ def write_selected(path: Path, ids: np.ndarray, sampler: str, n_blocks: int) -> 
             "score": pa.array(np.linspace(1, 0, len(ids)), pa.float32()),
         }
     ).replace_schema_metadata(
-        {"sampler": sampler, "n_blocks": str(n_blocks), "k": str(TOKENS_PER_BLOCK)}
+        {"sampler": sampler, "n_blocks": str(n_blocks), "k": str(len(ids))}
     )
     path.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(table, path)
