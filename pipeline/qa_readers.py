@@ -51,9 +51,10 @@ def label_text(text: str) -> str:
 
 
 def load_json(path: Path) -> Any:
+    """A benchmark JSON file; a missing or malformed file is a one-line error naming it."""
     path = Path(path)
     if not path.is_file():
-        raise InputError(path, "question file not found")
+        raise InputError(path, "file not found")
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as err:

@@ -14,6 +14,7 @@ from typing import Any
 
 from pipeline.errors import InputError
 from pipeline.metrics.llm_match import column_of
+from pipeline.qa_readers import load_json
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,16 +85,6 @@ def read_predictions(
     return Predictions(path, by_id, line_of, bad)
 
 
-def _load_json(path: Path) -> Any:
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "annotation file not found")
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as err:
-        raise InputError(path, f"not valid JSON ({err.msg}, line {err.lineno})") from err
-
-
 def _answers(value: Any, where: str) -> tuple[str, ...]:
     if not isinstance(value, list) or not value or not all(isinstance(a, str) for a in value):
         raise InputError(where, "answers must be a non-empty list of strings")
@@ -120,7 +111,7 @@ def _index(refs: list[tuple[str, Reference]], path: Path) -> dict[str, Reference
 def read_scanqa(path: Path) -> dict[str, Reference]:
     """ScanQA (`ScanQA_v1.0_<split>.json`): a list of {question_id, answers, question, ...}."""
     refs = []
-    for i, record in enumerate(_records(_load_json(path), path, "a ScanQA file")):
+    for i, record in enumerate(_records(load_json(path), path, "a ScanQA file")):
         where = f"{path} [record {i}]"
         if "answers" not in record:
             raise InputError(where, "no answers (ScanQA test splits are scored on EvalAI only)")
@@ -133,7 +124,7 @@ def read_scanqa(path: Path) -> dict[str, Reference]:
 
 def read_sqa3d(path: Path) -> dict[str, Reference]:
     """SQA3D's annotation file (`v1_balanced_sqa_annotations_<split>_scannetv2.json`)."""
-    data = _load_json(path)
+    data = load_json(path)
     if isinstance(data, dict) and "questions" in data and "annotations" not in data:
         raise InputError(
             path,
@@ -159,7 +150,7 @@ def read_msqa(path: Path) -> dict[str, Reference]:
     Keyed by `question_id` where a record has one, else by its `index`.
     """
     refs = []
-    for i, record in enumerate(_records(_load_json(path), path, "an MSQA file")):
+    for i, record in enumerate(_records(load_json(path), path, "an MSQA file")):
         where = f"{path} [record {i}]"
         qid = _question_id(record.get("question_id", record.get("index")), where)
         question, qtype = record.get("question"), record.get("type")
