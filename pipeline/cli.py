@@ -197,6 +197,44 @@ def encode_targets_command(
     encode_targets.run(params, tokens, ae, out, device=device)
 
 
+@stage_command("train-splat")
+def train_splat_command(
+    views: Annotated[Path, typer.Option(help="a folder of <scene>.zarr view stores")] = Path(
+        "data/views"
+    ),
+    targets: Annotated[
+        Path, typer.Option(help="a folder of <scene>.zarr code targets (encode-targets)")
+    ] = Path("data/targets"),
+    out: Annotated[Path, typer.Option(help="where model.safetensors + config.json go")] = Path(
+        "data/splat"
+    ),
+    checkpoints: Annotated[
+        Path, typer.Option(help="checkpoints for resuming (the last few are kept)")
+    ] = Path("data/splat_checkpoints"),
+    metrics: Annotated[Path, typer.Option(help="the metrics JSON file")] = Path(
+        "reports/train_splat/metrics.json"
+    ),
+    live: Annotated[Path, typer.Option(help="the dvclive folder (per-step curves)")] = Path(
+        "reports/train_splat/live"
+    ),
+    params_file: ParamsOption = DEFAULT_PARAMS,
+    device: DeviceOption = "auto",
+    seed: SeedOption = None,
+) -> None:
+    """Train the feed-forward splat model with a language head; resumable; DDP under torchrun."""
+    from pipeline import train_splat
+    from pipeline.params import load_section
+
+    params = load_section(train_splat.TrainSplatParams, "train_splat", params_file)
+    if seed is not None:
+        params.seed = seed
+    try:
+        train_splat.run(params, views, targets, out, checkpoints, metrics, live, device=device)
+    except train_splat.NonFiniteLoss as err:
+        typer.echo(str(err), err=True)
+        raise typer.Exit(1) from err
+
+
 @stage_command("score")
 def score_command(
     dataset: Annotated[str, typer.Option(help="scanqa | sqa3d | msqa")],

@@ -1,0 +1,90 @@
+"""Training checkpoints without pickles: tensors in safetensors, scalars in JSON.
+
+`<dir>/step-<NNNNNNNN>/` holds model.safetensors, optimizer.safetensors (Adam's per-parameter
+state) and state.json (step, run fingerprint, optimizer param groups, scheduler state). Each
+is written atomically; only the newest `keep` are kept.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from pipeline.atomic import atomic_path
+
+STATE = "state.json"
+
+
+def _optimizer_tensors(optimizer: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
+    """Adam's state {param index: {name: tensor}} flattened to `<index>.<name>` keys."""
+    return {
+        f"{index}.{name}": value.detach().cpu().contiguous()
+        for index, state in optimizer.state_dict()["state"].items()
+        for name, value in state.items()
+    }
+
+
+def save_checkpoint(
+    root: Path,
+    step: int,
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    scheduler: torch.optim.lr_scheduler.LRScheduler,
+    fingerprint: str,
+    keep: int,
+) -> Path:
+    """Write the checkpoint of `step` (the number of steps done) and prune older ones."""
+    final = root / f"step-{step:08d}"
+    with atomic_path(final) as tmp:
+        tmp.mkdir()
+        model_state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+        save_file(model_state, str(tmp / "model.safetensors"))
+        save_file(_optimizer_tensors(optimizer), str(tmp / "optimizer.safetensors"))
+        state = {
+            "step": step,
+            "fingerprint": fingerprint,
+            "param_groups": optimizer.state_dict()["param_groups"],
+            "scheduler": scheduler.state_dict(),
+        }
+        (tmp / STATE).write_text(json.dumps(state, indent=2) + "\n")
+    for old in checkpoints(root)[:-keep]:
+        shutil.rmtree(old)
+    return final
+
+
+def checkpoints(root: Path) -> list[Path]:
+    """Finished checkpoints under `root`, oldest first."""
+    return sorted(p for p in root.glob("step-*") if (p / STATE).is_file())
+
+
+def latest_state(root: Path, fingerprint: str) -> tuple[Path, dict[str, Any]] | None:
+    """The newest checkpoint of the run with `fingerprint`, or None (other runs' are ignored)."""
+    for path in reversed(checkpoints(root)):
+        state = json.loads((path / STATE).read_text())
+        if state["fingerprint"] == fingerprint:
+            return path, state
+    return None
+
+
+def load_checkpoint(
+    path: Path,
+    state: dict[str, Any],
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    scheduler: torch.optim.lr_scheduler.LRScheduler,
+) -> int:
+    """Restore model, optimizer and scheduler in place; returns the number of steps done."""
+    device = next(model.parameters()).device
+    model.load_state_dict(load_file(str(path / "model.safetensors"), device=str(device)))
+    per_param: dict[int, dict[str, torch.Tensor]] = {}
+    for key, value in load_file(str(path / "optimizer.safetensors"), device=str(device)).items():
+        index, name = key.split(".", 1)
+        per_param.setdefault(int(index), {})[name] = value
+    optimizer.load_state_dict({"state": per_param, "param_groups": state["param_groups"]})
+    scheduler.load_state_dict(state["scheduler"])
+    return int(state["step"])

@@ -1,0 +1,113 @@
+"""Training scenes: a views store joined with its targets store, and the per-step view sampler."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import torch
+import zarr
+from torch import Tensor
+
+from pipeline.errors import InputError
+from pipeline.views import read_views
+
+
+@dataclasses.dataclass
+class Scene:
+    """One scene's frames as tensors: everything a training step or the evaluation reads."""
+
+    scene_id: str
+    rgb: Tensor  # [F, 3, h, w] float in [0, 1]
+    K: Tensor  # [F, 3, 3] pixel intrinsics of rgb
+    c2w: Tensor  # [F, 4, 4]
+    codes: Tensor  # [F, h, w, C] float32: the 27x27 codes resampled over rgb's crop
+    depth: Tensor | None  # [F, h, w] metres, for evaluation only
+
+    def to(self, device: torch.device) -> Scene:
+        moved = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        return Scene(**{k: v.to(device) if isinstance(v, Tensor) else v for k, v in moved.items()})
+
+
+def crop_codes(codes: Tensor, crop: tuple[float, float, float, float], size: tuple[int, int]):
+    """codes [F, g, g, C] over the full frame -> [F, h, w, C] bilinear over `crop` [x0,y0,x1,y1].
+
+    The splat image covers only the crop box of the frame, so each of its pixel centres is
+    mapped into the full frame before sampling (the released code skips this step).
+    """
+    h, w = size
+    x0, y0, x1, y1 = crop
+    xs = x0 + (torch.arange(w, dtype=torch.float32) + 0.5) / w * (x1 - x0)
+    ys = y0 + (torch.arange(h, dtype=torch.float32) + 0.5) / h * (y1 - y0)
+    gy, gx = torch.meshgrid(2 * ys - 1, 2 * xs - 1, indexing="ij")
+    grid = torch.stack([gx, gy], dim=-1).expand(codes.shape[0], h, w, 2)
+    sampled = torch.nn.functional.grid_sample(
+        codes.permute(0, 3, 1, 2).float(), grid, mode="bilinear", align_corners=False,
+        padding_mode="border",
+    )  # fmt: skip
+    return sampled.permute(0, 2, 3, 1)
+
+
+def load_scene(views_path: Path, targets_path: Path) -> Scene:
+    """Read a views store and its targets store, checking that their frames agree."""
+    views = read_views(views_path)
+    try:
+        targets = zarr.open_group(targets_path, mode="r")
+    except (FileNotFoundError, zarr.errors.GroupNotFoundError) as err:
+        raise InputError(targets_path, "not a targets store (no zarr group here)") from err
+    members = dict(targets.arrays())
+    for name in ("codes", "frame_ids"):
+        if name not in members:
+            raise InputError(targets_path, f"targets store lacks the array '{name}'")
+    frame_ids = members["frame_ids"][...]
+    if not np.array_equal(frame_ids, views.frame_ids):
+        raise InputError(targets_path, f"frame_ids differ from those of {views_path}")
+    codes = members["codes"]
+    if codes.ndim != 4 or codes.shape[0] != len(frame_ids):
+        raise InputError(targets_path / "codes", f"expected [F, g, g, C], found {codes.shape}")
+    size = views.rgb.shape[1:3]
+    return Scene(
+        scene_id=views.scene_id,
+        rgb=torch.from_numpy(views.rgb).permute(0, 3, 1, 2).float() / 255,
+        K=torch.from_numpy(views.K).float(),
+        c2w=torch.from_numpy(views.c2w).float(),
+        codes=crop_codes(torch.from_numpy(codes[...].astype(np.float32)), views.crop, size),
+        depth=None if views.depth is None else torch.from_numpy(views.depth),
+    )
+
+
+def load_scenes(views_dir: Path, targets_dir: Path) -> list[Scene]:
+    """Every `<scene>.zarr` under `views_dir` that has a targets store, sorted by name."""
+    paths = sorted(Path(views_dir).glob("*.zarr"))
+    if not paths:
+        raise InputError(views_dir, "no <scene>.zarr views stores here")
+    missing = [p.name for p in paths if not (Path(targets_dir) / p.name).exists()]
+    if missing:
+        raise InputError(targets_dir, f"no targets store for {', '.join(missing)}")
+    return [load_scene(p, Path(targets_dir) / p.name) for p in paths]
+
+
+def context_indices(n_frames: int, n_context: int, start: int) -> np.ndarray:
+    """n_context frames uniform over the sequence from `start`, wrapping round (as released)."""
+    n = min(n_context, n_frames)
+    return (start + np.floor(np.arange(n) * n_frames / n).astype(np.int64)) % n_frames
+
+
+@dataclasses.dataclass
+class Batch:
+    scene: int
+    context: np.ndarray  # [V] frame indices, in fusion order
+    targets: np.ndarray  # [T] frame indices, drawn with replacement
+
+
+def sample_batch(
+    n_frames: list[int], n_context: int, n_targets: int, seed: int, step: int, rank: int
+) -> Batch:
+    """The views of one training step: a function of (seed, step, rank) only, so a resumed run
+    draws exactly the batches an uninterrupted one would."""
+    rng = np.random.default_rng([seed, step, rank])
+    scene = int(rng.integers(len(n_frames)))
+    frames = n_frames[scene]
+    context = context_indices(frames, n_context, int(rng.integers(frames)))
+    return Batch(scene, context, rng.integers(frames, size=n_targets))

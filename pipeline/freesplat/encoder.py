@@ -1,0 +1,32 @@
+"""Image encoder: a timm backbone's five feature scales plus a full-resolution RGB skip."""
+
+from __future__ import annotations
+
+import timm
+from torch import Tensor, nn
+
+from pipeline.freesplat.config import FreeSplatConfig
+
+STRIDES = (2, 4, 8, 16, 32)
+
+
+class ImageEncoder(nn.Module):
+    """Multi-scale features at strides 2..32 and a 7x7 conv of the RGB at full resolution.
+
+    RGB in [0, 1] goes straight into the backbone with no ImageNet normalisation, as the
+    released code does. The skip is added to the Gaussian latent (§3.1).
+    """
+
+    def __init__(self, cfg: FreeSplatConfig):
+        super().__init__()
+        self.backbone = timm.create_model(
+            cfg.backbone, pretrained=cfg.pretrained, features_only=True, out_indices=(0, 1, 2, 3, 4)
+        )
+        if tuple(self.backbone.feature_info.reduction()) != STRIDES:
+            raise ValueError(f"{cfg.backbone}: need feature strides {STRIDES}")
+        self.channels: list[int] = self.backbone.feature_info.channels()
+        self.rgb_skip = nn.Sequential(nn.Conv2d(3, cfg.latent_dim, 7, padding=3), nn.ReLU())
+
+    def forward(self, rgb: Tensor) -> tuple[list[Tensor], Tensor]:
+        """rgb [V, 3, H, W] -> five feature maps [V, c_i, H/s_i, W/s_i], skip [V, L, H, W]."""
+        return self.backbone(rgb), self.rgb_skip(rgb)

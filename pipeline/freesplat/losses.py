@@ -1,0 +1,72 @@
+"""Training loss: MSE(RGB) + w LPIPS + MSE(codes) + (1 - cosine) per pixel (§3.7), and metrics."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import lpips
+import torch
+from torch import Tensor, nn
+
+# torchvision's ImageNet weights that lpips loads for its backbone, by net name.
+BACKBONE_WEIGHTS = {"alex": "alexnet-owt-7be5be79.pth", "vgg": "vgg16-397923af.pth"}
+
+
+@dataclasses.dataclass
+class LossWeights:
+    rgb: float = 1.0
+    lpips: float = 0.05
+    code_mse: float = 1.0
+    code_cosine: float = 1.0
+
+
+def backbone_available(net: str) -> bool:
+    """Whether the real LPIPS backbone weights are in TORCH_HOME (no download is attempted)."""
+    name = BACKBONE_WEIGHTS.get(net)
+    return name is not None and (Path(torch.hub.get_dir()) / "checkpoints" / name).is_file()
+
+
+def make_lpips(net: str) -> tuple[nn.Module, bool]:
+    """LPIPS with the real backbone when its weights are present, else a random one (`pnet_rand`).
+
+    Returns the frozen module and whether the backbone is real. The random backbone keeps the
+    loss's shape (the linear heads ship with lpips) but it is not the published metric.
+    """
+    real = backbone_available(net)
+    module = lpips.LPIPS(net=net, pnet_rand=not real, verbose=False)
+    module.requires_grad_(False)
+    return module.eval(), real
+
+
+class SplatLoss(nn.Module):
+    """The weighted sum of the four terms; `forward` also returns each term, detached."""
+
+    def __init__(self, weights: LossWeights, lpips_net: str):
+        super().__init__()
+        self.weights = weights
+        self.lpips, self.lpips_real = make_lpips(lpips_net)
+
+    def forward(
+        self, rgb: Tensor, rgb_gt: Tensor, codes: Tensor, codes_gt: Tensor
+    ) -> tuple[Tensor, dict[str, float]]:
+        """rgb, rgb_gt [T, H, W, 3] in [0, 1]; codes, codes_gt [T, H, W, C]."""
+        w = self.weights
+        mse = (rgb - rgb_gt).square().mean()
+        perceptual = self.lpips(
+            rgb.permute(0, 3, 1, 2), rgb_gt.permute(0, 3, 1, 2), normalize=True
+        ).mean()
+        code_mse = (codes - codes_gt).square().mean()
+        cosine = nn.functional.cosine_similarity(codes, codes_gt, dim=-1).mean()
+        total = w.rgb * mse + w.lpips * perceptual + w.code_mse * code_mse
+        total = total + w.code_cosine * (1 - cosine)
+        terms = {"rgb_mse": mse, "lpips": perceptual, "code_mse": code_mse, "cosine": cosine}
+        return total, {k: float(v.detach()) for k, v in terms.items()} | {
+            "psnr": psnr(float(mse.detach()))
+        }
+
+
+def psnr(mse: float) -> float:
+    """PSNR in dB of images in [0, 1]."""
+    return 10 * math.log10(1 / max(mse, 1e-12))

@@ -1,0 +1,68 @@
+"""The FreeSplat model with a language head: posed context views -> 3D Gaussians.
+
+encoder -> cost volume (1/4) -> depth network -> per-pixel triplets -> PTF -> Gaussian head.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+from torch import Tensor, nn
+
+from pipeline.freesplat.config import FreeSplatConfig
+from pipeline.freesplat.cost_volume import CostVolume, select_sources
+from pipeline.freesplat.depth import DepthNet
+from pipeline.freesplat.encoder import ImageEncoder
+from pipeline.freesplat.fusion import TripletFusion, view_triplets
+from pipeline.freesplat.gaussian_head import GaussianHead, Gaussians
+from pipeline.freesplat.geometry import scale_intrinsics
+
+WEIGHTS = "model.safetensors"
+CONFIG = "config.json"
+
+
+class FreeSplat(nn.Module):
+    def __init__(self, cfg: FreeSplatConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = ImageEncoder(cfg)
+        channels = self.encoder.channels
+        self.cost_volume = CostVolume(cfg, channels[1])
+        self.depth = DepthNet(cfg, channels)
+        self.fusion = TripletFusion(cfg)
+        self.head = GaussianHead(cfg)
+
+    def forward(self, rgb: Tensor, K: Tensor, c2w: Tensor) -> tuple[Gaussians, Tensor]:
+        """rgb [V, 3, H, W] in [0, 1], K [V, 3, 3] pixel intrinsics, c2w [V, 4, 4].
+
+        Returns the fused Gaussians and the predicted depth of every view [V, H, W].
+        """
+        size = rgb.shape[-2:]
+        feats, skip = self.encoder(rgb)  # strides 2..32; [V, L, H, W]
+        quarter = feats[1]
+        K4 = scale_intrinsics(K, quarter.shape[-1] / size[1], quarter.shape[-2] / size[0])
+        sources = select_sources(c2w, self.cfg.num_views)  # [V, S]
+        cost = self.cost_volume(quarter, K4, c2w, sources)  # [V, D, H/4, W/4]
+        depth = self.depth(cost, feats, size)
+        fused = self.fusion(view_triplets(depth, skip, K, c2w), K, c2w, size)
+        return self.head(fused), depth.depth
+
+
+def save_model(model: FreeSplat, out: Path) -> None:
+    """`model.safetensors` + `config.json` in the folder `out`."""
+    out.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    save_file(state, str(out / WEIGHTS))
+    (out / CONFIG).write_text(json.dumps(model.cfg.to_dict(), indent=2) + "\n")
+
+
+def load_model(folder: Path, device: torch.device | str = "cpu") -> FreeSplat:
+    """The model saved by `save_model` (the backbone is built without downloading weights)."""
+    values = json.loads((folder / CONFIG).read_text())
+    cfg = FreeSplatConfig.from_dict({**values, "pretrained": False}, str(folder / CONFIG))
+    model = FreeSplat(cfg)
+    model.load_state_dict(load_file(str(folder / WEIGHTS)))
+    return model.to(device)
