@@ -88,3 +88,114 @@ stages:
     outs:
       - data/targets:
           persist: true
+
+  train-splat:
+    cmd: >-
+      splattalk train-splat --views data/views --targets data/targets --out data/splat
+      --checkpoints data/splat_checkpoints --metrics reports/train_splat/metrics.json
+      --live reports/train_splat/live
+    deps:
+      - data/views
+      - data/targets
+      - pipeline/train_splat.py
+      - pipeline/freesplat
+      - splatcore
+    params:
+      - train_splat
+    outs:
+      - data/splat
+    metrics:
+      - reports/train_splat/metrics.json:
+          cache: false
+    plots:
+      - reports/train_splat/live/plots/metrics:
+          x: step
+          cache: false
+          persist: true
+
+  export-gaussians:
+    cmd: >-
+      splattalk export-gaussians --views data/views --splat data/splat --out data/gaussians
+      --previews reports/previews
+    deps:
+      - data/views
+      - data/splat
+      - pipeline/export_gaussians.py
+      - pipeline/previews.py
+      - pipeline/gaussians.py
+      - pipeline/freesplat
+      - pipeline/views.py
+      - splatcore
+    params:
+      - export_gaussians
+    outs:
+      - data/gaussians:
+          persist: true
+      - reports/previews:
+          persist: true
+
+  select-tokens:
+    cmd: >-
+      splattalk select-tokens --gaussians data/gaussians --tokens data/tokens --ae data/ae
+      --out data/selected
+    deps:
+      - data/gaussians
+      - data/tokens
+      - data/ae/model.safetensors
+      - data/ae/config.json
+      - pipeline/select_tokens.py
+      - pipeline/samplers.py
+      - pipeline/gaussians.py
+      - pipeline/autoencoder.py
+    params:
+      - sampler
+      - select_tokens
+    outs:
+      - data/selected
+
+  finetune:  # lora.enabled false (the demo): writes data/lora/disabled.json and nothing else
+    cmd: >-
+      splattalk finetune --qa data/qa --selected data/selected --gaussians data/gaussians
+      --ae data/ae --tokens data/tokens --out data/lora
+    deps:
+      - data/qa
+      - data/selected
+      - data/gaussians
+      - data/ae/model.safetensors
+      - data/ae/config.json
+      - data/tokens
+      - ${answer.model}
+      - pipeline/finetune.py
+      - pipeline/answer.py
+      - pipeline/prompting.py
+      - pipeline/qa_readers.py
+      - pipeline/vlm.py
+    params:
+      - lora
+      - answer
+    outs:
+      - data/lora
+
+  answer:
+    cmd: >-
+      splattalk answer --qa data/qa --selected data/selected --gaussians data/gaussians
+      --ae data/ae --tokens data/tokens --lora data/lora --out data/answers
+    deps:
+      - data/qa
+      - data/selected
+      - data/gaussians
+      - data/ae/model.safetensors
+      - data/ae/config.json
+      - data/tokens
+      - data/lora
+      - ${answer.model}
+      - pipeline/answer.py
+      - pipeline/prompting.py
+      - pipeline/qa_readers.py
+      - pipeline/vlm.py
+    params:
+      - answer
+      - lora.enabled
+    outs:
+      - data/answers:
+          persist: true

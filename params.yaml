@@ -82,3 +82,77 @@ score:  # splattalk score and the evaluate stage (README "Scoring")
   judge_revision: null  # pin a commit sha when judge is a hub id
   judge_dtype: auto
   judge_max_new_tokens: 16
+
+export_gaussians:  # the model always takes all of a scene's views as context (paper: 100)
+  preview_views: 3  # rows of reports/previews/<scene>.png, uniform over the frames
+  preview_scale: 4  # each 32x32 panel upscaled to 128x128 (nearest neighbour)
+
+sampler: entropy  # entropy (paper) | fps | random | density | frames; `dvc exp run -S sampler=fps`
+
+select_tokens:
+  n_blocks: 2  # blocks of 729 tokens = <image> placeholders; paper: 44 (32,076 tokens)
+  order: score  # score (descending, as the paper) | spatial
+  seed: 0
+  chunk: 8192  # Gaussians decoded per forward pass (entropy)
+  fps_height: 7  # fpsample bucket FPS KD-tree height
+  neighbours: 10  # density: mean distance to this many nearest centres
+
+answer:
+  model: data/models/tiny-llava-ov  # paper: a local copy of llava-hf/llava-onevision-qwen2-7b-ov-hf
+  revision: null
+  dtype: auto  # bf16 on CUDA, float32 on CPU
+  datasets: [scanqa, sqa3d, msqa]
+  split: val
+  files:  # per dataset, inside data/qa, `{split}` filled in (the synth stage's names)
+    scanqa: ["scanqa_{split}.json"]  # real: ScanQA_v1.0_{split}.json
+    sqa3d: ["sqa3d_{split}_questions.json", "sqa3d_{split}_annotations.json"]
+    msqa: ["msqa_{split}.json"]  # real: msqa_scannet_{split}.json
+  instructions:  # text after the question; the released SplatTalk code uses none: {}
+    scanqa: Answer the question using a single word or phrase.
+    sqa3d: Answer the question using a single word or phrase.
+  max_new_tokens: 16
+  batch_size: 8  # questions per generate call
+  use_cache: true  # KV cache (the released code runs without it: very slow at 32k tokens)
+
+lora:  # the optional finetune stage; when disabled it writes data/lora/disabled.json only
+  enabled: false
+  r: 16
+  alpha: 64
+  dropout: 0.05
+  lr: 1.0e-5
+  epochs: 1
+  batch_size: 1
+  weight_decay: 0.0
+  split: train
+  seed: 0
+
+train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values beside each
+  steps: 120  # paper: 300001 (the tested SplatTalk checkpoint is ~45k steps)
+  context_views: 4  # paper: 100
+  target_views: 2  # paper: 100
+  lr: 1.0e-3  # paper: 1e-4 (a few dozen steps need a faster schedule)
+  pct_start: 0.05  # paper: 0.001
+  grad_clip: 1.0  # paper: 0.01
+  lpips_net: alex  # paper: vgg; random backbone unless the weights are in TORCH_HOME
+  loss:
+    rgb: 1.0
+    lpips: 0.05
+    code_mse: 1.0
+    code_cosine: 1.0
+  model:
+    backbone: lcnet_050  # paper: tf_efficientnetv2_s.in21k_ft_in1k
+    pretrained: false  # paper: true
+    latent_dim: 16  # paper: 64
+    num_views: 4  # paper: 16
+    num_planes: 32  # paper: 128
+    depth_candidates: 32  # paper: 128
+    cv_channels: [16, 16, 32, 32]  # paper: [64, 128, 256, 384]
+    decoder_channels: [32, 16, 16, 16]  # paper: [256, 128, 64, 64]
+    near: 0.5
+    far: 15.0
+    color_from_pixels: true  # paper (released head): false; colours start grey
+  checkpoint_every: 40  # paper: 100
+  keep_checkpoints: 2  # paper: 3
+  eval_targets: 4
+  threads: 1  # torch intra-op threads (0 = torch default); paper widths: 0
+  seed: 0

@@ -1,10 +1,7 @@
 """Token samplers and the Gaussians Parquet file at scene scale.
 
-    python benchmarks/select_tokens.py            # N = 100k and 1M, K = 44 x 729 = 32,076
-    python benchmarks/select_tokens.py --quick    # N = 20k and 100k (entropy on CPU is the slow one)
-
-(Run it as a module: as a script, its folder comes first on sys.path and this file would
-shadow the standard library's `select`.)
+    python benchmarks/select_tokens.py          # N = 100k and 1M, K = 44 x 729 = 32,076
+    python benchmarks/select_tokens.py --quick  # N = 20k and 100k (entropy on CPU is the slow one)
 
 Random centres in a 6 x 6 x 3 m room and random unit codes (C = 256). Times, in seconds:
 - each sampler of `pipeline.samplers` at each N; entropy decodes with a random decoder of

@@ -74,7 +74,7 @@ def step(model: FreeSplat, loss_fn: SplatLoss, opt, data, n_ctx: int, n_tgt: int
     cost = model.cost_volume(feats[1], K4, c2w, select_sources(c2w, model.cfg.num_views))
     depth = model.depth(cost, feats, (32, 32))
     mark("encoder")
-    gaussians = model.head(model.fusion(view_triplets(depth, skip, K, c2w), K, c2w, (32, 32)))
+    gaussians = model.head(model.fusion(view_triplets(depth, skip, K, c2w, rgb), K, c2w, (32, 32)))
     mark("fusion")
     tgt = torch.arange(n_tgt, device=device) % data["rgb"].shape[0]
     out = render(gaussians, data["c2w"][tgt], data["K"][tgt], (32, 32))

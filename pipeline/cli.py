@@ -277,6 +277,32 @@ def score_command(
     score.run(params, dataset, predictions, annotations, out, skip_bad_lines, device)
 
 
+@stage_command("export-gaussians")
+def export_gaussians_command(
+    views: Annotated[Path, typer.Option(help="a folder of <scene>.zarr view stores")] = Path(
+        "data/views"
+    ),
+    splat: Annotated[Path, typer.Option(help="the trained model folder (train-splat)")] = Path(
+        "data/splat"
+    ),
+    out: Annotated[Path, typer.Option(help="where <scene>.parquet + .ply are written")] = Path(
+        "data/gaussians"
+    ),
+    previews: Annotated[Path, typer.Option(help="where the <scene>.png previews go")] = Path(
+        "reports/previews"
+    ),
+    scene: Annotated[str | None, typer.Option(help="process only this scene")] = None,
+    params_file: ParamsOption = DEFAULT_PARAMS,
+    device: DeviceOption = "auto",
+) -> None:
+    """Each scene's Gaussians (all its views as context) as Parquet + PLY, with a preview PNG."""
+    from pipeline import export_gaussians
+    from pipeline.params import load_section
+
+    params = load_section(export_gaussians.ExportGaussiansParams, "export_gaussians", params_file)
+    export_gaussians.run(params, views, splat, out, previews, device=device, only_scene=scene)
+
+
 @stage_command("select-tokens")
 def select_tokens_command(
     gaussians: Annotated[Path, typer.Option(help="a folder of <scene>.parquet Gaussians")] = Path(

@@ -11,6 +11,7 @@ on CUDA. The adapter is saved with `save_pretrained` (safetensors + JSON) in `da
 from __future__ import annotations
 
 import dataclasses
+import math
 import random
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from torch import nn
 from pipeline.answer import AnswerParams, load_answerer
 from pipeline.atomic import atomic_path
 from pipeline.errors import InputError
-from pipeline.progress import StageTimer, track
+from pipeline.progress import StageTimer, console, track
 from pipeline.prompting import pad_right, training_example, user_text
 from pipeline.qa_readers import Question, read_dataset
 from pipeline.runtime import seed_everything
@@ -40,6 +41,9 @@ class LoraParams:
     epochs: int = 1
     batch_size: int = 1
     weight_decay: float = 0.0
+    warmup_ratio: float = 0.03  # linear warm-up over this share of the steps (train.py)
+    schedule: str = "cosine"  # then cosine decay to 0 (train.py), or "constant"
+    max_grad_norm: float = 1.0  # gradient clipping as HF Trainer; 0 turns it off
     split: str = "train"
     seed: int = 0
 
@@ -64,6 +68,21 @@ def add_lora(vlm: VLM, params: LoraParams) -> nn.Module:
         task_type="CAUSAL_LM",
     )
     return get_peft_model(vlm.model, config)
+
+
+def lr_lambda(params: LoraParams, total_steps: int):
+    """The learning-rate multiplier at each step: linear warm-up, then cosine or constant."""
+    warmup = math.ceil(params.warmup_ratio * total_steps)
+
+    def factor(step: int) -> float:
+        if step < warmup:
+            return (step + 1) / (warmup + 1)
+        if params.schedule == "constant":
+            return 1.0
+        progress = (step - warmup) / max(1, total_steps - warmup)
+        return 0.5 * (1.0 + math.cos(math.pi * progress))
+
+    return factor
 
 
 def merge_adapter(vlm: VLM, lora_dir: Path) -> None:
@@ -93,9 +112,23 @@ def run(
     out: Path,
     device: str = "auto",
 ) -> Path:
-    """Train the adapter on `params.split`'s questions of `answer.datasets`; save it to `out`."""
+    """Train the adapter on `params.split`'s questions of `answer.datasets`; save it to `out`.
+
+    With `enabled: false` the stage stays in the DAG (DVC has no conditional stages) and writes
+    only `out/disabled.json`, so `-S lora.enabled=true` is the one switch that turns LoRA on.
+    """
+    if not params.enabled:
+        with atomic_path(out) as tmp:
+            tmp.mkdir()
+            (tmp / "disabled.json").write_text('{"enabled": false}\n')
+        console.print("finetune: lora.enabled is false, nothing to train", highlight=False)
+        return Path(out)
     if params.batch_size < 1 or params.epochs < 1:
         raise InputError("params.yaml [lora]", "batch_size and epochs must be at least 1")
+    if params.schedule not in {"cosine", "constant"}:
+        raise InputError(
+            "params.yaml [lora]", f"schedule must be cosine or constant, not {params.schedule!r}"
+        )
     timer = StageTimer("finetune", "examples")
     seed_everything(params.seed)
     train = [
@@ -117,6 +150,10 @@ def run(
         model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
     trainable = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(trainable, lr=params.lr, weight_decay=params.weight_decay)
+    per_epoch = math.ceil(len(train) / params.batch_size)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lr_lambda(params, per_epoch * params.epochs)
+    )
     order = random.Random(params.seed)
     model.train()
     steps, total = 0, 0.0
@@ -137,7 +174,10 @@ def run(
                 loss = model(inputs_embeds=embeds, attention_mask=mask, labels=labels).loss
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            if params.max_grad_norm > 0:
+                torch.nn.utils.clip_grad_norm_(trainable, params.max_grad_norm)
             optimizer.step()
+            scheduler.step()
             steps += 1
             total += loss.item()
     model.eval()

@@ -40,11 +40,15 @@ def device_for_rank(device: str) -> torch.device:
     return resolved
 
 
-def prune_stale(out: Path, keep: set[str]) -> list[str]:
-    """Remove finished `<scene>.zarr` stores of scenes not in `keep` (for DVC `persist` outputs)."""
-    gone = []
-    for store in sorted(out.glob("*.zarr")):
-        if not store.name.startswith(".") and store.stem not in keep:
-            shutil.rmtree(store)
-            gone.append(store.stem)
-    return gone
+def prune_stale(out: Path, keep: set[str], suffixes: tuple[str, ...] = (".zarr",)) -> list[str]:
+    """Remove finished per-scene outputs (`<scene><suffix>`, files or folders) of scenes not in
+    `keep`: DVC `persist` outputs outlive the scenes they were made for."""
+    gone = set()
+    for path in sorted(out.iterdir()):
+        if path.suffix in suffixes and not path.name.startswith(".") and path.stem not in keep:
+            if path.is_dir():
+                shutil.rmtree(path)
+            else:
+                path.unlink()
+            gone.add(path.stem)
+    return sorted(gone)

@@ -62,6 +62,7 @@ class TrainSplatParams:
     checkpoint_every: int = 100
     keep_checkpoints: int = 3
     eval_targets: int = 4  # rendered views per scene in the final evaluation
+    threads: int = 0  # torch intra-op threads, 0 = torch's default; the demo runs best on 1
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -78,6 +79,7 @@ class TrainSplatParams:
             (self.pct_start * (self.steps + 1) > 1, "pct_start * (steps + 1) must exceed 1"),
             (self.checkpoint_every >= 1 and self.keep_checkpoints >= 1, "checkpoints >= 1"),
             (self.lpips_net in ("alex", "vgg"), "lpips_net must be alex or vgg"),
+            (self.threads >= 0, "threads must be >= 0 (0 = torch's default)"),
         ]
         for ok, problem in problems:
             if not ok:
@@ -87,7 +89,7 @@ class TrainSplatParams:
 def run_fingerprint(params: TrainSplatParams, scenes: list[Scene]) -> str:
     """What a checkpoint must match to be resumed: params that change training, and the data."""
     values = dataclasses.asdict(params)
-    for name in ("checkpoint_every", "keep_checkpoints", "eval_targets"):
+    for name in ("checkpoint_every", "keep_checkpoints", "eval_targets", "threads"):
         values.pop(name)
     data = [(s.scene_id, s.rgb.shape[0], s.codes.shape[-1]) for s in scenes]
     return fingerprint(values, data, [s.rgb.numpy() for s in scenes])
@@ -179,6 +181,8 @@ def run(
 ) -> dict[str, Any]:
     """Train on every scene under `views_dir` that has targets; returns the metrics."""
     params.check()
+    if params.threads:
+        torch.set_num_threads(params.threads)
     scenes_cpu = load_scenes(Path(views_dir), Path(targets_dir))
     code_dims = {s.codes.shape[-1] for s in scenes_cpu}
     if len(code_dims) != 1:

@@ -52,10 +52,24 @@ def test_dvc_repro_runs_the_dag_then_is_up_to_date(clone: Path):
     assert scenes
     for per_scene in ("views", "tokens", "targets"):
         assert sorted(v.stem for v in (data / per_scene).glob("*.zarr")) == scenes, per_scene
+    for per_scene in ("gaussians", "selected"):
+        assert sorted(v.stem for v in (data / per_scene).glob("*.parquet")) == scenes, per_scene
+    for dataset in ("scanqa", "sqa3d", "msqa"):
+        assert (data / "answers" / f"{dataset}.jsonl").stat().st_size > 0, dataset
     assert (clone / "dvc.lock").is_file()
-    assert "heldout_cosine" in sh(["dvc", "metrics", "show"], clone)
+    metrics = sh(["dvc", "metrics", "show"], clone)
+    assert "heldout_cosine" in metrics and "abs_rel" in metrics, metrics
     start = time.perf_counter()
     out = sh(["dvc", "repro"], clone)
     seconds = time.perf_counter() - start
     assert "up to date" in out, out
     print(f"cached dvc repro: {seconds:.2f} s")
+
+
+@pytest.mark.slow
+def test_a_sampler_experiment_reruns_only_selection_and_after(clone: Path):
+    if not (clone / "dvc.lock").is_file():
+        sh(["dvc", "repro"], clone)
+    out = sh(["dvc", "exp", "run", "-S", "sampler=fps"], clone)
+    ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
+    assert ran == {"select-tokens", "finetune", "answer"}, out

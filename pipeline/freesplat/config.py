@@ -39,6 +39,9 @@ class FreeSplatConfig:
     code_dim: int = 256  # C of the language code (set from the targets store)
     scale_min: float = 0.5  # scale = (min + range * sigmoid) * depth * 0.1 * (1/fx + 1/fy)
     scale_range: float = 14.5
+    # SH DC = head output + RGB2SH(colour of the Gaussian's pixel): colours start at the
+    # frames' colours instead of grey. False is the released head (colours start grey).
+    color_from_pixels: bool = False
 
     def __post_init__(self) -> None:
         self.cv_channels = tuple(self.cv_channels)

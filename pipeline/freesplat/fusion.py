@@ -29,6 +29,7 @@ class Triplets:
     latent: Tensor  # [N, L]
     footprint: Tensor  # [N] 1/fx + 1/fy of its view, pixels -> radians
     frame: Tensor  # [N, 3, 3] camera-to-world rotation of the view that created it
+    rgb: Tensor  # [N, 3] colour of the pixel it came from (density-averaged when fused)
 
     def take(self, index: Tensor) -> Triplets:
         return Triplets(*(getattr(self, f.name)[index] for f in dataclasses.fields(self)))
@@ -42,9 +43,14 @@ class Triplets:
         return self.means.shape[0]
 
 
-def view_triplets(out: DepthOutput, skip: Tensor, K: Tensor, c2w: Tensor) -> list[Triplets]:
-    """One triplet per pixel of every view, centres back-projected with the view's own camera."""
+def view_triplets(
+    out: DepthOutput, skip: Tensor, K: Tensor, c2w: Tensor, rgb: Tensor
+) -> list[Triplets]:
+    """One triplet per pixel of every view, centres back-projected with the view's own camera.
+
+    rgb [V, 3, H, W] is the views' colour, kept per Gaussian for the head's colour offset."""
     v, h, w = out.depth.shape
+    pixels = rgb.flatten(2).transpose(1, 2)  # [V, h*w, 3]
     means = backproject(out.depth, K, c2w)  # [V, h*w, 3]
     latent = (out.latent + skip).flatten(2).transpose(1, 2)  # [V, h*w, L]
     footprint = 1 / K[:, 0, 0] + 1 / K[:, 1, 1]  # [V]
@@ -57,6 +63,7 @@ def view_triplets(out: DepthOutput, skip: Tensor, K: Tensor, c2w: Tensor) -> lis
             latent=latent[i],
             footprint=footprint[i].expand(h * w),
             frame=c2w[i, :3, :3].expand(h * w, 3, 3),
+            rgb=pixels[i],
         )
         for i in range(v)
     ]
@@ -161,6 +168,7 @@ class TripletFusion(nn.Module):
                 latent=self.gru(old, pair),
                 footprint=weighted(old.footprint, pair.footprint, wo, wn),
                 frame=old.frame,
+                rgb=weighted(old.rgb, pair.rgb, wo, wn),
             )
             keep = torch.ones(len(fused), dtype=torch.bool, device=pix.device)
             keep[old_ids] = False

@@ -16,6 +16,7 @@ from torch import Tensor, nn
 from pipeline.freesplat.config import FreeSplatConfig
 from pipeline.freesplat.fusion import Triplets
 from pipeline.freesplat.geometry import matrix_to_quaternion, quaternion_multiply
+from pipeline.gaussians import SH_C0
 
 
 @dataclasses.dataclass
@@ -53,12 +54,15 @@ class GaussianHead(nn.Module):
         cfg = self.cfg
         size = (cfg.scale_min + cfg.scale_range * scale.sigmoid()) * 0.1  # in footprints
         local = nn.functional.normalize(rot, dim=-1)
+        sh = sh.reshape(-1, self.n_sh, 3) * self.damping[:, None]
+        if cfg.color_from_pixels:  # the DC term renders as C0 * dc + 0.5 (render.sh_colors)
+            sh = torch.cat([sh[:, :1] + ((t.rgb - 0.5) / SH_C0)[:, None], sh[:, 1:]], dim=1)
         return Gaussians(
             means=t.means,
             quats=quaternion_multiply(matrix_to_quaternion(t.frame), local),
             scales=size * (t.depth * t.footprint)[:, None],  # metres per pixel at that depth
             opacities=opacity.squeeze(-1).sigmoid(),
-            sh=sh.reshape(-1, self.n_sh, 3) * self.damping[:, None],
+            sh=sh,
             frame=t.frame,
             codes=codes,
         )

@@ -47,7 +47,7 @@ class FreeSplat(nn.Module):
         sources = select_sources(c2w, self.cfg.num_views)  # [V, S]
         cost = self.cost_volume(quarter, K4, c2w, sources)  # [V, D, H/4, W/4]
         depth = self.depth(cost, feats, size)
-        fused = self.fusion(view_triplets(depth, skip, K, c2w), K, c2w, size)
+        fused = self.fusion(view_triplets(depth, skip, K, c2w, rgb), K, c2w, size)
         return self.head(fused), depth.depth
 
 

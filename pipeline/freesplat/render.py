@@ -8,10 +8,9 @@ import torch
 from torch import Tensor
 
 import splatcore
-from pipeline.freesplat.gaussian_head import Gaussians
+from pipeline.freesplat.gaussian_head import SH_C0, Gaussians
 
-# Real SH basis constants up to degree 2 (as in 3DGS's sh_utils).
-SH_C0 = 0.28209479177387814
+# Real SH basis constants up to degree 2 (as in 3DGS's sh_utils); SH_C0 is the head's.
 SH_C1 = 0.4886025119029199
 SH_C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005,
          -1.0925484305920792, 0.5462742152960396)  # fmt: skip

@@ -74,7 +74,8 @@ def test_fusing_two_identical_views_keeps_one_views_worth():
     depth = (2.0 + torch.rand(1, h, w)).expand(2, h, w).contiguous()
     out = depth_output(depth, 8)
     out.latent = out.latent[:1].expand(2, -1, -1, -1)
-    views = view_triplets(out, torch.zeros(2, 8, h, w), K, c2w)
+    colour = torch.rand(1, 3, h, w).expand(2, -1, -1, -1)
+    views = view_triplets(out, torch.zeros(2, 8, h, w), K, c2w, colour)
     fused = TripletFusion(cfg)(views, K, c2w, (h, w))
     assert abs(len(fused) - h * w) <= 0.02 * h * w
     assert torch.allclose(fused.density, torch.ones(len(fused)), atol=1e-6)  # 0.5 + 0.5
@@ -89,7 +90,7 @@ def test_views_that_do_not_overlap_are_appended():
     c2w = torch.from_numpy(far_apart).float()
     K = torch.tensor([[10.0, 0, 4], [0, 10.0, 4], [0, 0, 1]]).expand(2, 3, 3)
     views = view_triplets(depth_output(torch.full((2, h, w), 3.0), 8),
-                          torch.zeros(2, 8, h, w), K, c2w)  # fmt: skip
+                          torch.zeros(2, 8, h, w), K, c2w, torch.zeros(2, 3, h, w))  # fmt: skip
     assert len(TripletFusion(cfg)(views, K, c2w, (h, w))) == 2 * h * w
 
 

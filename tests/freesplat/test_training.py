@@ -27,15 +27,21 @@ def train(tmp: Path, scene: tuple[Path, Path], params, name: str = "run") -> dic
 
 @pytest.mark.slow
 def test_a_tiny_model_overfits_one_scene(tmp_path):
-    torch.set_num_threads(2)
-    metrics = train(tmp_path, write_scene(tmp_path), tiny_params(steps=30, eval_targets=2))
-    # Measured on 2 CPU threads: PSNR about +1 dB, cosine -0.15 -> 0.8, loss 1.3 -> 0.3.
-    assert metrics["train_psnr_end"] > metrics["train_psnr_start"] + 0.5, metrics
-    assert metrics["train_cosine_end"] > metrics["train_cosine_start"] + 0.5, metrics
-    assert metrics["train_loss_end"] < 0.5 * metrics["train_loss_start"], metrics
+    threads = torch.get_num_threads()
+    try:  # one thread: the torch rasterizer runs several times faster than on two here
+        metrics = train(tmp_path, write_scene(tmp_path), tiny_params(steps=60, threads=1))
+    finally:
+        torch.set_num_threads(threads)
+    # Measured (1 thread): PSNR 16.1 -> 21.4 dB, cosine -0.03 -> 0.93, loss 1.2 -> 0.2.
+    # Means over the first and last tenth of the steps (6 each).
+    assert metrics["train_psnr_end"] > metrics["train_psnr_start"] + 3.0, metrics
+    assert metrics["train_psnr_end"] > 19.0, metrics
+    assert metrics["train_cosine_start"] < 0.3, metrics
+    assert metrics["train_cosine_end"] > 0.85, metrics
+    assert metrics["train_loss_end"] < 0.3 * metrics["train_loss_start"], metrics
     assert (tmp_path / "run" / "model" / "model.safetensors").is_file()
     assert (tmp_path / "run" / "live" / "plots" / "metrics" / "train" / "loss.tsv").is_file()
-    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["steps"] == 30
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["steps"] == 60
 
 
 class Interrupt(Exception):

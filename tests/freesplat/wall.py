@@ -94,7 +94,6 @@ def write_scene(root: Path, name: str = "wall0000_00", frames: int = 6, code_dim
     return root / "views", root / "targets"
 
 
-
 def tiny_params(**overrides):
     """A tiny model and schedule that trains in about a second a step on a laptop CPU."""
     from pipeline.train_splat import TrainSplatParams
@@ -102,6 +101,7 @@ def tiny_params(**overrides):
     model = dict(
         backbone="lcnet_050", pretrained=False, latent_dim=16, num_views=4, num_planes=16,
         cv_channels=[16, 16, 32, 32], decoder_channels=[32, 16, 16, 16], depth_candidates=16,
+        color_from_pixels=True,
     )  # fmt: skip
     values = dict(
         steps=30, context_views=2, target_views=1, lr=5e-3, pct_start=0.1, grad_clip=1.0,
