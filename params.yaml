@@ -86,6 +86,7 @@ score:  # splattalk score and the evaluate stage (README "Scoring")
 export_gaussians:  # the model always takes all of a scene's views as context (paper: 100)
   preview_views: 3  # rows of reports/previews/<scene>.png, uniform over the frames
   preview_scale: 4  # each 32x32 panel upscaled to 128x128 (nearest neighbour)
+  threads: 1  # torch intra-op threads (0 = torch default); paper/GPU: 0
 
 sampler: entropy  # entropy (paper) | fps | random | density | frames; `dvc exp run -S sampler=fps`
 

@@ -32,6 +32,7 @@ from pipeline.freesplat.render import render, sh_basis
 from pipeline.gaussians import SH_C0, Gaussians, write_parquet, write_ply
 from pipeline.previews import preview_fingerprint, preview_image, write_preview
 from pipeline.progress import StageTimer, console, track
+from pipeline.runtime import set_torch_threads
 from pipeline.select_tokens import is_done
 from pipeline.sharding import Shard, device_for_rank, prune_stale
 from pipeline.views import Views, read_views
@@ -47,6 +48,7 @@ class ExportGaussiansParams:
 
     preview_views: int = 3  # rows of the preview, uniform over the scene's frames
     preview_scale: int = 4  # nearest-neighbour upscaling of each panel (32 x 32 -> 128 x 128)
+    threads: int = 0  # torch intra-op threads, 0 = torch's default; the demo runs best on 1
 
 
 def load_splat_model(folder: Path, device: torch.device) -> tuple[FreeSplat, str]:
@@ -130,6 +132,7 @@ def run(
     shard = shard or Shard.from_env()
     out, previews_dir = Path(out), Path(previews_dir)
     stores = scene_stores(Path(views_dir), only_scene)
+    set_torch_threads(params.threads)
     torch_device = device_for_rank(device)
     model, model_hash = load_splat_model(Path(splat_dir), torch_device)
     timer = StageTimer(f"export-gaussians[{shard.rank}/{shard.world}]", "scenes")

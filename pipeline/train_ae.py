@@ -33,7 +33,7 @@ from pipeline.autoencoder import (
 )
 from pipeline.errors import InputError
 from pipeline.progress import StageTimer, console, track
-from pipeline.runtime import seed_everything
+from pipeline.runtime import seed_everything, set_torch_threads
 from pipeline.sharding import device_for_rank
 from pipeline.token_loader import (
     TokenLoader,
@@ -231,8 +231,7 @@ def run(
     the metrics.
     """
     params.check()
-    if params.threads:
-        torch.set_num_threads(params.threads)
+    set_torch_threads(params.threads)
     timer = StageTimer("train-ae", "tokens")
     scene_ids = read_split(split_file) if split_file is not None else None
     stores = open_token_stores(Path(tokens_dir), scene_ids, where=split_file)

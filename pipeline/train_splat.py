@@ -38,7 +38,7 @@ from pipeline.freesplat.model import FreeSplat, save_model
 from pipeline.freesplat.render import render
 from pipeline.params import from_mapping
 from pipeline.progress import StageTimer, console, track
-from pipeline.runtime import seed_everything
+from pipeline.runtime import seed_everything, set_torch_threads
 from pipeline.train_ae import distributed
 
 
@@ -181,8 +181,7 @@ def run(
 ) -> dict[str, Any]:
     """Train on every scene under `views_dir` that has targets; returns the metrics."""
     params.check()
-    if params.threads:
-        torch.set_num_threads(params.threads)
+    set_torch_threads(params.threads)
     scenes_cpu = load_scenes(Path(views_dir), Path(targets_dir))
     code_dims = {s.codes.shape[-1] for s in scenes_cpu}
     if len(code_dims) != 1:
