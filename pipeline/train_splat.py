@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
 import json
 import time
 from pathlib import Path
@@ -27,6 +28,7 @@ import torch
 import torch.distributed as dist
 from torch.nn.parallel import DistributedDataParallel
 
+import splatcore
 from pipeline.atomic import atomic_path
 from pipeline.errors import InputError
 from pipeline.fingerprint import fingerprint
@@ -86,13 +88,23 @@ class TrainSplatParams:
                 raise InputError("params.yaml", f"train_splat.{problem}")
 
 
+def code_identity() -> list[tuple[str, str]]:
+    """The model's and the rasterizer's source files with their contents' SHA-256: a checkpoint
+    of other code is not resumed (it could also be one of a finished run, so nothing trains)."""
+    roots = [Path(__file__), Path(__file__).parent / "freesplat", Path(splatcore.__file__).parent]
+    files = sorted(f for root in roots for f in ([root] if root.is_file() else root.glob("*.py")))
+    return [(f.name, hashlib.sha256(f.read_bytes()).hexdigest()) for f in files]
+
+
 def run_fingerprint(params: TrainSplatParams, scenes: list[Scene]) -> str:
-    """What a checkpoint must match to be resumed: params that change training, and the data."""
+    """What a checkpoint must match to be resumed: params that change training, the data and
+    the code."""
     values = dataclasses.asdict(params)
     for name in ("checkpoint_every", "keep_checkpoints", "eval_targets", "threads"):
         values.pop(name)
     data = [(s.scene_id, s.rgb.shape[0], s.codes.shape[-1]) for s in scenes]
-    return fingerprint(values, data, [s.rgb.numpy() for s in scenes])
+    arrays = [a.numpy() for s in scenes for a in (s.rgb, s.codes)]
+    return fingerprint(values, data, code_identity(), arrays)
 
 
 def step_loss(

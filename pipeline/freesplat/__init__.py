@@ -1,0 +1,1 @@
+"""FreeSplat with a language head: posed RGB views -> 3D Gaussians with colour and codes."""
