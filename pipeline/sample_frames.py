@@ -12,7 +12,6 @@ import zlib
 from pathlib import Path
 
 import numpy as np
-import zarr
 from PIL import Image
 
 from pipeline.atomic import atomic_path, output_root
@@ -21,6 +20,7 @@ from pipeline.fingerprint import fingerprint
 from pipeline.progress import StageTimer, console, track
 from pipeline.scannet import SceneIndex, open_scene, read_color, read_depth
 from pipeline.views import Views, write_views
+from pipeline.zarr_store import store_fingerprint
 
 STORE_VERSION = 1
 
@@ -144,15 +144,6 @@ def scene_fingerprint(scene: SceneIndex, params: SampleFramesParams) -> str:
     )
 
 
-def is_done(store: Path, expected: str) -> bool:
-    if not store.is_dir():
-        return False
-    try:
-        return zarr.open_group(store, mode="r").attrs.get("fingerprint") == expected
-    except (FileNotFoundError, zarr.errors.GroupNotFoundError):
-        return False
-
-
 def run(
     params: SampleFramesParams, scenes_root: Path, out: Path, only_scene: str | None = None
 ) -> list[Path]:
@@ -175,7 +166,7 @@ def run(
                 )
             store = Path(out) / f"{scene.scene_id}.zarr"
             expected = scene_fingerprint(scene, params)
-            if is_done(store, expected):
+            if store_fingerprint(store) == expected:
                 skipped += 1
                 continue
             views = sample_scene(scene, params)

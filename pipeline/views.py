@@ -14,6 +14,7 @@ import numpy as np
 import zarr
 
 from pipeline.errors import InputError
+from pipeline.zarr_store import open_store
 
 
 @dataclasses.dataclass
@@ -72,17 +73,10 @@ def write_views(path: Path, views: Views, attrs: dict) -> None:
 def open_views(path: Path | str) -> zarr.Group:
     """Open a views store read-only, checking every array's dtype and shape against the contract."""
     path = Path(path)
-    try:
-        group = zarr.open_group(path, mode="r")
-    except (FileNotFoundError, zarr.errors.GroupNotFoundError) as err:
-        raise InputError(path, "not a views store (no zarr group here)") from err
+    group, members = open_store(path, "views store", ("frame_ids", "c2w", "K", "rgb_vlm", "rgb"))
     for key in ("scene_id", "source_size", "crop"):
         if key not in group.attrs:
             raise InputError(path, f"views store lacks the attribute '{key}'")
-    members = dict(group.arrays())
-    for name in ("frame_ids", "c2w", "K", "rgb_vlm", "rgb"):
-        if name not in members:
-            raise InputError(path, f"views store lacks the array '{name}'")
     f = members["frame_ids"].shape[0]
     vlm = tuple(members["rgb_vlm"].shape[1:3])
     splat = tuple(members["rgb"].shape[1:3])

@@ -96,6 +96,23 @@ class TokenStore:
         return str(self.attrs.get("model"))
 
 
+def open_store(
+    path: Path | str, kind: str, required: tuple[str, ...]
+) -> tuple[zarr.Group, dict[str, zarr.Array]]:
+    """A zarr group opened read-only, with its arrays by name; a missing group or a missing
+    `required` array is a one-line `InputError` naming the store (`kind`: "token store"...)."""
+    path = Path(path)
+    try:
+        group = zarr.open_group(path, mode="r")
+    except (FileNotFoundError, zarr.errors.GroupNotFoundError) as err:
+        raise InputError(path, f"not a {kind} (no zarr group here)") from err
+    members = dict(group.arrays())
+    for name in required:
+        if name not in members:
+            raise InputError(path, f"{kind} lacks the array '{name}'")
+    return group, members
+
+
 def open_tokens(path: Path | str, dim: int | None = None, model: str | None = None) -> TokenStore:
     """Open `<scene>.zarr` read-only; one-line `InputError` on a wrong layout, D or model.
 
@@ -103,14 +120,7 @@ def open_tokens(path: Path | str, dim: int | None = None, model: str | None = No
     will feed); each is checked when given.
     """
     path = Path(path)
-    try:
-        group = zarr.open_group(path, mode="r")
-    except (FileNotFoundError, zarr.errors.GroupNotFoundError) as err:
-        raise InputError(path, "not a token store (no zarr group here)") from err
-    members = dict(group.arrays())
-    for name in ("tokens", "frame_ids"):
-        if name not in members:
-            raise InputError(path, f"token store lacks the array '{name}'")
+    group, members = open_store(path, "token store", ("tokens", "frame_ids"))
     tokens, ids = members["tokens"], members["frame_ids"]
     if str(tokens.dtype) != "float16" or tokens.ndim != 3:
         raise InputError(

@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import zarr
 from torch import Tensor
 
 from pipeline.errors import InputError
 from pipeline.views import read_views
+from pipeline.zarr_store import open_store
 
 
 @dataclasses.dataclass
@@ -52,14 +52,7 @@ def crop_codes(codes: Tensor, crop: tuple[float, float, float, float], size: tup
 def load_scene(views_path: Path, targets_path: Path) -> Scene:
     """Read a views store and its targets store, checking that their frames agree."""
     views = read_views(views_path)
-    try:
-        targets = zarr.open_group(targets_path, mode="r")
-    except (FileNotFoundError, zarr.errors.GroupNotFoundError) as err:
-        raise InputError(targets_path, "not a targets store (no zarr group here)") from err
-    members = dict(targets.arrays())
-    for name in ("codes", "frame_ids"):
-        if name not in members:
-            raise InputError(targets_path, f"targets store lacks the array '{name}'")
+    _, members = open_store(targets_path, "targets store", ("codes", "frame_ids"))
     frame_ids = members["frame_ids"][...]
     if not np.array_equal(frame_ids, views.frame_ids):
         raise InputError(targets_path, f"frame_ids differ from those of {views_path}")
