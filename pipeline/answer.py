@@ -28,7 +28,7 @@ from pipeline.autoencoder import load_autoencoder
 from pipeline.errors import InputError
 from pipeline.fingerprint import fingerprint
 from pipeline.progress import StageTimer, track
-from pipeline.prompting import VisualSources, question_embeddings, user_text
+from pipeline.prompting import SceneInputs, VisualSources, question_embeddings, user_text
 from pipeline.qa_readers import Question, read_dataset
 from pipeline.sharding import Shard, device_for_rank
 from pipeline.zarr_store import store_fingerprint
@@ -100,10 +100,7 @@ def record(question: Question, prediction: str) -> dict[str, Any]:
 
 def load_answerer(
     params: AnswerParams,
-    selected_dir: Path,
-    gaussians_dir: Path,
-    ae_dir: Path,
-    tokens_dir: Path,
+    inputs: SceneInputs,
     device: torch.device,
     lora_dir: Path | None = None,
 ) -> Answerer:
@@ -113,16 +110,17 @@ def load_answerer(
         from pipeline.finetune import merge_adapter  # finetune builds on this module
 
         merge_adapter(vlm, lora_dir)
-    ae = load_autoencoder(ae_dir, device) if Path(ae_dir, "config.json").is_file() else None
+    ae_dir = Path(inputs.ae)
+    ae = load_autoencoder(ae_dir, device) if (ae_dir / "config.json").is_file() else None
     if ae is not None and ae.config.in_dim != vlm.hidden_size:
         raise InputError(
             ae_dir,
             f"the autoencoder decodes to D = {ae.config.in_dim}, the LLM has {vlm.hidden_size}",
         )
     sources = VisualSources(
-        Path(selected_dir),
-        Path(gaussians_dir),
-        Path(tokens_dir),
+        Path(inputs.selected),
+        Path(inputs.gaussians),
+        Path(inputs.tokens),
         _decoder(ae, ae_dir),
         vlm.hidden_size,
     )
@@ -238,18 +236,16 @@ def file_identity(path: Path) -> str | None:
     return store_fingerprint(path)
 
 
-def inputs_identity(
-    scenes: list[str], selected_dir: Path, gaussians_dir: Path, tokens_dir: Path
-) -> str:
+def inputs_identity(scenes: list[str], inputs: SceneInputs) -> str:
     """Content identity of the scenes' selected, Gaussians and token files."""
     return fingerprint(
         *(
-            file_identity(folder / f"{scene}{suffix}")
+            file_identity(Path(folder) / f"{scene}{suffix}")
             for scene in scenes
             for folder, suffix in (
-                (Path(selected_dir), ".parquet"),
-                (Path(gaussians_dir), ".parquet"),
-                (Path(tokens_dir), ".zarr"),
+                (inputs.selected, ".parquet"),
+                (inputs.gaussians, ".parquet"),
+                (inputs.tokens, ".zarr"),
             )
         )
     )
@@ -258,10 +254,7 @@ def inputs_identity(
 def run(
     params: AnswerParams,
     qa_dir: Path,
-    selected_dir: Path,
-    gaussians_dir: Path,
-    ae_dir: Path,
-    tokens_dir: Path,
+    inputs: SceneInputs,
     out: Path,
     device: str = "auto",
     lora_dir: Path | None = None,
@@ -279,30 +272,20 @@ def run(
         dataclasses.asdict(params),
         vlm_module.model_identity(params.model, params.revision),
         vlm_module.model_identity(str(lora_dir), None) if lora_dir else None,
-        vlm_module.model_identity(str(ae_dir), None) if Path(ae_dir).is_dir() else None,
+        vlm_module.model_identity(str(inputs.ae), None) if Path(inputs.ae).is_dir() else None,
     )
     answerer: Answerer | None = None
     written, count, skipped = [], 0, 0
     with output_root(out):
         for dataset, questions in datasets.items():
             scenes = sorted({q.scene_id for q in questions})
-            expected = fingerprint(
-                identity, dataset, inputs_identity(scenes, selected_dir, gaussians_dir, tokens_dir)
-            )
+            expected = fingerprint(identity, dataset, inputs_identity(scenes, inputs))
             if _up_to_date(out, dataset, expected):
                 skipped += 1
                 continue
             mine = set(scenes[shard.rank :: shard.world])
             if answerer is None:
-                answerer = load_answerer(
-                    params,
-                    selected_dir,
-                    gaussians_dir,
-                    ae_dir,
-                    tokens_dir,
-                    device_for_rank(device),
-                    lora_dir,
-                )
+                answerer = load_answerer(params, inputs, device_for_rank(device), lora_dir)
             for scene in sorted(mine):
                 answerer.sources.check(scene)
             todo = [q for q in questions if q.scene_id in mine]

@@ -362,16 +362,14 @@ def answer_command(
     """Answer each dataset's questions from the selected 3D tokens; sharded under torchrun."""
     from pipeline import answer, finetune
     from pipeline.params import load_section
+    from pipeline.prompting import SceneInputs
 
     params = load_section(answer.AnswerParams, "answer", params_file)
     lora = load_section(finetune.LoraParams, "lora", params_file)
     answer.run(
         params,
         qa,
-        selected,
-        gaussians,
-        ae,
-        tokens,
+        SceneInputs(selected, gaussians, ae, tokens),
         out,
         device=device,
         lora_dir=lora_dir if lora.enabled else None,
@@ -395,12 +393,14 @@ def finetune_command(
     """LoRA on the LLM, trained on the training questions with the same 3D tokens."""
     from pipeline import answer, finetune
     from pipeline.params import load_section
+    from pipeline.prompting import SceneInputs
 
     lora = load_section(finetune.LoraParams, "lora", params_file)
     if seed is not None:
         lora.seed = seed
     params = load_section(answer.AnswerParams, "answer", params_file)
-    finetune.run(lora, params, qa, selected, gaussians, ae, tokens, out, device=device)
+    inputs = SceneInputs(selected, gaussians, ae, tokens)
+    finetune.run(lora, params, qa, inputs, out, device=device)
 
 
 @stage_command("evaluate")
@@ -493,6 +493,7 @@ def ask_command(
     """Answer one question about a processed scene (optionally only about a region of it)."""
     from pipeline import answer, ask, finetune
     from pipeline.params import load_section
+    from pipeline.prompting import SceneInputs
     from pipeline.sharding import device_for_rank
 
     params = load_section(answer.AnswerParams, "answer", params_file)
@@ -500,10 +501,7 @@ def ask_command(
     region = ask.parse_region(near, radius, box)
     answerer = answer.load_answerer(
         params,
-        selected,
-        gaussians,
-        ae,
-        tokens,
+        SceneInputs(selected, gaussians, ae, tokens),
         device_for_rank(device),
         lora_dir if lora.enabled else None,
     )

@@ -22,7 +22,7 @@ from pipeline.answer import AnswerParams, load_answerer
 from pipeline.atomic import atomic_path
 from pipeline.errors import InputError
 from pipeline.progress import StageTimer, console, track
-from pipeline.prompting import pad_right, training_example, user_text
+from pipeline.prompting import SceneInputs, pad_right, training_example, user_text
 from pipeline.qa_readers import Question, read_dataset
 from pipeline.runtime import seed_everything
 from pipeline.sharding import device_for_rank
@@ -105,10 +105,7 @@ def run(
     params: LoraParams,
     answer: AnswerParams,
     qa_dir: Path,
-    selected_dir: Path,
-    gaussians_dir: Path,
-    ae_dir: Path,
-    tokens_dir: Path,
+    inputs: SceneInputs,
     out: Path,
     device: str = "auto",
 ) -> Path:
@@ -138,7 +135,7 @@ def run(
     if not train:
         raise InputError(qa_dir, f"no {params.split} questions with answers to train on")
     torch_device = device_for_rank(device)
-    answerer = load_answerer(answer, selected_dir, gaussians_dir, ae_dir, tokens_dir, torch_device)
+    answerer = load_answerer(answer, inputs, torch_device)
     vlm = answerer.vlm
     for scene in sorted({q.scene_id for _, q in train}):
         answerer.sources.check(scene)

@@ -35,6 +35,16 @@ IGNORE = -100  # label of positions without loss (the prompt, padding)
 Decode = Callable[[torch.Tensor], torch.Tensor]  # codes [N, C] -> tokens [N, D]
 
 
+@dataclasses.dataclass(frozen=True)
+class SceneInputs:
+    """The cached artifacts a scene's visual tokens are built from (DESIGN.md's folders)."""
+
+    selected: Path = Path("data/selected")  # <scene>.parquet: ids in the sampler's order
+    gaussians: Path = Path("data/gaussians")  # <scene>.parquet: the codes to decode
+    ae: Path = Path("data/ae")  # the autoencoder that decodes them
+    tokens: Path = Path("data/tokens")  # <scene>.zarr: the frames baseline's raw tokens
+
+
 def user_text(question: Question, instruction: str = "") -> str:
     """The text after the image placeholders: situation and question, then the instruction."""
     return f"{question.text}\n{instruction}" if instruction else question.text

@@ -14,7 +14,7 @@ import torch
 from pipeline import tiny_vlm
 from pipeline.autoencoder import Autoencoder, AutoencoderConfig, save_autoencoder
 from pipeline.gaussians import Gaussians, write_parquet
-from pipeline.prompting import TOKENS_PER_BLOCK
+from pipeline.prompting import TOKENS_PER_BLOCK, SceneInputs
 from pipeline.synth import SynthParams
 from pipeline.synth import run as synth_run
 
@@ -90,6 +90,10 @@ class Artifacts:
     ae: Path
     tokens: Path
     n_blocks: int
+
+    @property
+    def inputs(self) -> SceneInputs:
+        return SceneInputs(self.selected, self.gaussians, self.ae, self.tokens)
 
 
 def make_artifacts(root: Path, scenes: list[str], n_blocks: int = 1) -> Artifacts:

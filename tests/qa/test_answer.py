@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -11,6 +12,7 @@ import pytest
 
 from pipeline import answer
 from pipeline.errors import InputError
+from pipeline.prompting import SceneInputs
 from pipeline.qa_readers import read_dataset
 
 DATASETS = ["scanqa", "sqa3d", "msqa"]
@@ -21,7 +23,7 @@ def _params(tiny_dir: Path, **overrides) -> answer.AnswerParams:
 
 
 def _run(params, qa_dir: Path, art, out: Path) -> list[Path]:
-    return answer.run(params, qa_dir, art.selected, art.gaussians, art.ae, art.tokens, out)
+    return answer.run(params, qa_dir, art.inputs, out)
 
 
 def _lines(path: Path) -> list[dict]:
@@ -76,15 +78,8 @@ def test_frames_baseline_answers_from_the_token_store(
         store[...] = np.ones((2, 729, 64), np.float16)
         selected_writer(frames / f"{scene}.parquet", np.arange(729) * 2, "frames", 1)
     out = tmp_path / "answers"
-    answer.run(
-        _params(tiny_dir, datasets=["scanqa"]),
-        qa_dir,
-        frames,
-        tmp_path / "none",
-        art.ae,
-        tokens,
-        out,
-    )
+    inputs = SceneInputs(frames, tmp_path / "none", art.ae, tokens)
+    answer.run(_params(tiny_dir, datasets=["scanqa"]), qa_dir, inputs, out)
     assert len(_lines(out / "scanqa.jsonl")) == len(read_dataset("scanqa", qa_dir, "val"))
 
 
@@ -98,13 +93,6 @@ def test_a_scene_without_gaussians_is_a_clear_error(
     (gaussians / f"{scene}.parquet").unlink()
     out = tmp_path / "answers"
     with pytest.raises(InputError, match=f"scene {scene} has no processed Gaussians"):
-        answer.run(
-            _params(tiny_dir, datasets=["scanqa"]),
-            qa_dir,
-            art.selected,
-            gaussians,
-            art.ae,
-            art.tokens,
-            out,
-        )
+        inputs = dataclasses.replace(art.inputs, gaussians=gaussians)
+        answer.run(_params(tiny_dir, datasets=["scanqa"]), qa_dir, inputs, out)
     assert not (out / "scanqa.jsonl").exists()

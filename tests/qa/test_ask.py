@@ -65,14 +65,7 @@ def test_ask_answers_and_an_unprocessed_scene_is_a_clear_error(
     tiny_dir: Path, artifacts, scenes: list[str]
 ) -> None:
     params = AnswerParams(model=str(tiny_dir), max_new_tokens=4)
-    answerer = load_answerer(
-        params,
-        artifacts.selected,
-        artifacts.gaussians,
-        artifacts.ae,
-        artifacts.tokens,
-        torch.device("cpu"),
-    )
+    answerer = load_answerer(params, artifacts.inputs, torch.device("cpu"))
     region = ask.parse_region(near="2.5,2.5,1.5", radius=1.0)
     assert isinstance(ask.ask(answerer, scenes[0], "What is here?", region), str)
     with pytest.raises(InputError, match="scene scene0999_00 has no processed Gaussians"):

@@ -37,9 +37,7 @@ def test_finetune_raises_train_em_to_80_percent(tiny_dir: Path, qa_dir: Path, ar
 
     def train_em(lora: Path | None) -> float:
         out = tmp_path / f"answers-{lora is not None}"
-        answer.run(
-            params, qa_dir, art.selected, art.gaussians, art.ae, art.tokens, out, lora_dir=lora
-        )
+        answer.run(params, qa_dir, art.inputs, out, lora_dir=lora)
         lines = [json.loads(x) for x in (out / "scanqa.jsonl").read_text().splitlines()]
         return sum(clean(x["prediction"]) == clean(x["answers"][0]) for x in lines) / len(lines)
 
@@ -49,9 +47,7 @@ def test_finetune_raises_train_em_to_80_percent(tiny_dir: Path, qa_dir: Path, ar
     # Attention in the random 2-layer model is near-uniform over ~800 positions (729 visual),
     # so the adapter must learn to single out the question's object word.
     lora = finetune.LoraParams(enabled=True, lr=3e-3, epochs=40, batch_size=4)
-    finetune.run(
-        lora, params, qa_dir, art.selected, art.gaussians, art.ae, art.tokens, tmp_path / "lora"
-    )
+    finetune.run(lora, params, qa_dir, art.inputs, tmp_path / "lora")
     assert (tmp_path / "lora" / "adapter_model.safetensors").is_file()
     after = train_em(tmp_path / "lora")
     print(f"train EM after fine-tuning: {after:.2f}")
