@@ -45,6 +45,12 @@ def clone(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return dest
 
 
+def reproduce_once(clone: Path) -> None:
+    """`dvc repro` unless an earlier test ran it (dvc.lock is tracked, so check an output)."""
+    if not (clone / "data" / "answers").is_dir():
+        sh(["dvc", "repro"], clone)
+
+
 @pytest.mark.slow
 def test_dvc_repro_runs_the_dag_then_is_up_to_date(clone: Path):
     sh(["dvc", "repro"], clone)
@@ -75,17 +81,27 @@ def test_dvc_repro_runs_the_dag_then_is_up_to_date(clone: Path):
 
 @pytest.mark.slow
 def test_a_sampler_experiment_reruns_only_selection_and_after(clone: Path):
-    if not (clone / "dvc.lock").is_file():
-        sh(["dvc", "repro"], clone)
+    reproduce_once(clone)
     out = sh(["dvc", "exp", "run", "-S", "sampler=fps"], clone)
     ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
     assert ran == {"select-tokens", "finetune", "answer", "evaluate"}, out
 
 
 @pytest.mark.slow
+def test_lora_enabled_trains_the_adapter_and_answers_with_it(clone: Path):
+    reproduce_once(clone)
+    out = sh(["dvc", "exp", "run", "-S", "lora.enabled=true"], clone)
+    ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
+    assert ran == {"finetune", "answer", "evaluate"}, out
+    assert (clone / "data" / "lora" / "adapter_model.safetensors").stat().st_size > 0
+    tables = (clone / "reports" / "tables.md").read_text()
+    this_run = next(line for line in tables.splitlines() if line.startswith("| **this run**"))
+    assert ", LoRA, " in this_run, this_run
+
+
+@pytest.mark.slow
 def test_ablate_runs_queued_experiments_and_writes_the_tables(clone: Path):
-    if not (clone / "dvc.lock").is_file():
-        sh(["dvc", "repro"], clone)
+    reproduce_once(clone)
     params = clone / "params.yaml"
     text = params.read_text()  # `dvc exp run -S` may have rewritten its layout: edit the YAML
     values = yaml.safe_load(text)
