@@ -1,7 +1,8 @@
 """Answering speed: questions/s and prompt prefill time for 1 and 44 visual blocks.
 
 CPU: the tiny demo model (`--tiny DIR`). GPU (when present): randomly initialised models
-of the real 0.5B and 7B configs, KV cache on versus off (the released code runs without).
+of the real 0.5B and 7B configs. Each row compares greedy decoding with the KV cache on
+(ours) against off (the released code), measured in the same run, as a speed-up ratio.
 
     python -m benchmarks.answer --tiny data/models/tiny-llava-ov [--sizes 0.5b 7b]
 """
@@ -24,8 +25,8 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize()
 
 
-def measure(vlm: vlm_module.VLM, n_blocks: int, new_tokens: int, use_cache: bool) -> dict:
-    """Prefill seconds (one forward over the prompt) and questions/s for `new_tokens`."""
+def measure(vlm: vlm_module.VLM, n_blocks: int, new_tokens: int) -> dict:
+    """Prompt tokens, prefill seconds (one forward) and questions/s with the cache on and off."""
     blocks = split_blocks(torch.randn(n_blocks * TOKENS_PER_BLOCK, vlm.hidden_size))
     embeds = question_embeddings(vlm, QUESTION, blocks)
     with torch.inference_mode():
@@ -35,13 +36,15 @@ def measure(vlm: vlm_module.VLM, n_blocks: int, new_tokens: int, use_cache: bool
         vlm.model(inputs_embeds=embeds[None])
         _sync(vlm.device)
         prefill = time.perf_counter() - start
-    start = time.perf_counter()
-    vlm.generate_from_embeddings(
-        [embeds], new_tokens, use_cache=use_cache, min_new_tokens=new_tokens
-    )
-    _sync(vlm.device)
-    seconds = time.perf_counter() - start
-    return {"tokens": len(embeds), "prefill_s": prefill, "questions_per_s": 1 / seconds}
+    speed = {}
+    for use_cache in (True, False):
+        start = time.perf_counter()
+        vlm.generate_from_embeddings(
+            [embeds], new_tokens, use_cache=use_cache, min_new_tokens=new_tokens
+        )
+        _sync(vlm.device)
+        speed[use_cache] = 1 / (time.perf_counter() - start)
+    return {"tokens": len(embeds), "prefill_s": prefill, "on": speed[True], "off": speed[False]}
 
 
 def main() -> None:
@@ -54,7 +57,7 @@ def main() -> None:
     rows = []
     tiny = vlm_module.VLM.load(args.tiny, device="cpu")
     for n in args.blocks:
-        rows.append(("tiny", "cpu", n, True, measure(tiny, n, args.new_tokens, True)))
+        rows.append(("tiny", "cpu", n, measure(tiny, n, args.new_tokens)))
     if torch.cuda.is_available():
         device = torch.device("cuda")
         for size in args.sizes:
@@ -63,16 +66,17 @@ def main() -> None:
             big = vlm_module.VLM(model, tiny.tokenizer, tiny.normalisation, name=f"random-{size}")
             big.image_token_id = tiny.image_token_id  # the tiny tokenizer's placeholder id
             for n in args.blocks:
-                for cache in (True, False):
-                    rows.append((size, "cuda", n, cache, measure(big, n, args.new_tokens, cache)))
+                rows.append((size, "cuda", n, measure(big, n, args.new_tokens)))
             del model, big
             torch.cuda.empty_cache()
-    print("| model | device | blocks | prompt tokens | KV cache | prefill s | questions/s |")
-    print("|---|---|---|---|---|---|---|")
-    for name, dev, n, cache, r in rows:
+    print(f"{args.new_tokens} new tokens per question, batch 1")
+    print("| model | device | blocks | prompt tokens | prefill s "
+          "| questions/s, KV cache on | off | on / off |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, dev, n, r in rows:
         print(
-            f"| {name} | {dev} | {n} | {r['tokens']} | {'on' if cache else 'off'} | "
-            f"{r['prefill_s']:.3f} | {r['questions_per_s']:.3f} |"
+            f"| {name} | {dev} | {n} | {r['tokens']} | {r['prefill_s']:.3f} | "
+            f"{r['on']:.3f} | {r['off']:.3f} | {r['on'] / r['off']:.1f}x |"
         )
 
 

@@ -335,20 +335,30 @@ class VLM:
         prompt: str,
         visual: torch.Tensor | Sequence[torch.Tensor] = (),
         max_new_tokens: int = 32,
-        **kwargs: Any,
+        use_cache: bool = True,
+        min_new_tokens: int = 0,
     ) -> str:
         """Greedy text from `prompt` with `visual` blocks ([T, D] each, or [n, T, D]) spliced in."""
         embeds = self.prompt_embeddings(prompt, visual)
-        return self.generate_from_embeddings([embeds], max_new_tokens, **kwargs)[0]
+        return self.generate_from_embeddings(
+            [embeds], max_new_tokens, use_cache=use_cache, min_new_tokens=min_new_tokens
+        )[0]
 
     @torch.inference_mode()
     def generate_from_embeddings(
-        self, embeds: Sequence[torch.Tensor], max_new_tokens: int = 32, **kwargs: Any
+        self,
+        embeds: Sequence[torch.Tensor],
+        max_new_tokens: int = 32,
+        use_cache: bool = True,
+        min_new_tokens: int = 0,
     ) -> list[str]:
         """Greedy text for a batch of prompts given as input embeddings [L_i, D].
 
         Left-padded to the longest (zeros, masked out), so every prompt ends where its
-        answer starts; `use_cache` and other `generate` options pass through `kwargs`.
+        answer starts. With `use_cache` (the default) transformers' `generate` decodes with
+        the KV cache; without, `greedy_without_cache` re-runs the whole sequence for every
+        new token, as the released code does (`generate` forces the cache on for
+        `inputs_embeds`, so `use_cache=False` cannot be passed through to it).
         """
         longest = max(e.shape[0] for e in embeds)
         batch = torch.zeros(
@@ -359,16 +369,57 @@ class VLM:
             batch[row, longest - e.shape[0] :] = e.to(self.device, self.dtype)
             mask[row, longest - e.shape[0] :] = 1
         eos = self.tokenizer.convert_tokens_to_ids("<|im_end|>")
-        options = {
-            "do_sample": False,
-            "eos_token_id": eos,
-            "pad_token_id": self.tokenizer.pad_token_id or eos,
-        }
-        options.update(kwargs)
-        new = self.model.generate(
-            inputs_embeds=batch, attention_mask=mask, max_new_tokens=max_new_tokens, **options
-        )
+        pad = self.tokenizer.pad_token_id or eos
+        if use_cache:
+            new = self.model.generate(
+                inputs_embeds=batch,
+                attention_mask=mask,
+                max_new_tokens=max_new_tokens,
+                min_new_tokens=min_new_tokens,
+                do_sample=False,
+                eos_token_id=eos,
+                pad_token_id=pad,
+            )
+        else:
+            new = greedy_without_cache(
+                self.model, batch, mask, max_new_tokens, min_new_tokens, eos, pad
+            )
         return [t.strip() for t in self.tokenizer.batch_decode(new, skip_special_tokens=True)]
+
+
+def greedy_without_cache(
+    model: Any,
+    embeds: torch.Tensor,
+    mask: torch.Tensor,
+    max_new_tokens: int,
+    min_new_tokens: int,
+    eos: int,
+    pad: int,
+) -> torch.Tensor:
+    """New token ids [B, <= max_new_tokens]: greedy decoding with a full forward per token.
+
+    The reference the cached `generate` is tested against. Positions count only unmasked
+    tokens (as `generate` derives them from the attention mask); a finished row gets `pad`;
+    `<|im_end|>` is suppressed for the first `min_new_tokens` steps.
+    """
+    embed = model.get_input_embeddings()
+    finished = torch.zeros(len(embeds), dtype=torch.bool, device=embeds.device)
+    new: list[torch.Tensor] = []
+    for step in range(max_new_tokens):
+        positions = (mask.cumsum(-1) - 1).clamp(min=0)
+        logits = model(
+            inputs_embeds=embeds, attention_mask=mask, position_ids=positions, use_cache=False
+        ).logits[:, -1]
+        if step < min_new_tokens:
+            logits[:, eos] = float("-inf")
+        token = torch.where(finished, pad, logits.argmax(-1))
+        new.append(token)
+        finished |= token == eos
+        if finished.all():
+            break
+        embeds = torch.cat([embeds, embed(token)[:, None].to(embeds.dtype)], dim=1)
+        mask = torch.cat([mask, torch.ones_like(mask[:, :1])], dim=1)
+    return torch.stack(new, dim=1)
 
 
 # --------------------------------------------------------------------------------------------

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import torch
+from safetensors.torch import load_file, save_file
 
 from pipeline import tiny_vlm
 from pipeline.autoencoder import Autoencoder, AutoencoderConfig, save_autoencoder
@@ -21,6 +23,8 @@ from pipeline.synth import run as synth_run
 D = 64  # the tiny VLM's hidden size
 C = 16  # code size of the synthetic Gaussians
 N_GAUSSIANS = 1500
+HEAD_SCALE = 25  # lm_head logits: from at most ~1.3 (std 0.02 at D = 64) to decisive
+ATTENTION_SCALE = 12  # q and k: attention-score std from ~0.03 to ~4, peaked as a trained LLM's
 SMALL = dict(
     n_train_scenes=2,
     n_val_scenes=1,
@@ -47,6 +51,27 @@ def tiny_dir(tmp_path_factory: pytest.TempPathFactory, qa_dir: Path) -> Path:
     """A tiny LLaVA-OneVision (D = 64) whose tokenizer was trained on the synth QA text."""
     out = tmp_path_factory.mktemp("models") / "tiny-llava-ov"
     return tiny_vlm.run(tiny_vlm.TinyVLMParams(), qa_dir, out)
+
+
+@pytest.fixture(scope="session")
+def sharp_tiny_dir(tmp_path_factory: pytest.TempPathFactory, tiny_dir: Path) -> Path:
+    """The tiny random model with a trained model's sharpness: larger head and q/k weights.
+
+    With std-0.02 weights, attention is uniform over the ~800 positions (729 of them visual)
+    and the head's logits cannot separate answers, so an adapter learns the scene and the
+    question type (10 of 16 train answers) but not the question's object word. Scaling keeps
+    the weights random; only their sharpness changes.
+    """
+    out = tmp_path_factory.mktemp("models") / "sharp-tiny-llava-ov"
+    shutil.copytree(tiny_dir, out)
+    weights = load_file(out / "model.safetensors")
+    for name in weights:
+        if name == "language_model.lm_head.weight":
+            weights[name] *= HEAD_SCALE
+        elif name.endswith(("self_attn.q_proj.weight", "self_attn.k_proj.weight")):
+            weights[name] *= ATTENTION_SCALE
+    save_file(weights, out / "model.safetensors", metadata={"format": "pt"})
+    return out
 
 
 def write_selected(path: Path, ids: np.ndarray, sampler: str, n_blocks: int) -> Path:

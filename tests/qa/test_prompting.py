@@ -53,7 +53,8 @@ def test_training_labels_cover_the_answer_only(vlm: VLM) -> None:
     assert (labels[: -len(answer)] == -100).all()
 
 
-def test_batched_generation_matches_one_by_one(vlm: VLM) -> None:
+def test_batched_generation_matches_one_by_one(sharp_tiny_dir: Path) -> None:
+    vlm = VLM.load(str(sharp_tiny_dir))  # peaked attention: positions and padding matter
     torch.manual_seed(0)
     embeds = [
         question_embeddings(vlm, q, split_blocks(5 * torch.randn(TOKENS_PER_BLOCK, D)))
@@ -61,7 +62,10 @@ def test_batched_generation_matches_one_by_one(vlm: VLM) -> None:
     ]
     one = [vlm.generate_from_embeddings([e], 6)[0] for e in embeds]
     assert vlm.generate_from_embeddings(embeds, 6) == one
+    # The KV cache and the left padding change nothing against a full forward per token.
     assert vlm.generate_from_embeddings(embeds, 6, use_cache=False) == one
+    forced = vlm.generate_from_embeddings(embeds, 6, min_new_tokens=6)
+    assert vlm.generate_from_embeddings(embeds, 6, use_cache=False, min_new_tokens=6) == forced
 
 
 def test_selected_must_hold_n_blocks_x_729_rows(tmp_path: Path, selected_writer) -> None:
