@@ -3,7 +3,9 @@
 Per question, the scene's selected codes are decoded by the autoencoder (or, for the
 `frames` baseline, its raw 2D tokens are read), spliced into the ChatML prompt block by
 block (`pipeline.prompting`), and LLaVA-OneVision answers greedily with the KV cache on.
-Questions are grouped by scene (the blocks are built once per scene) and batched.
+Questions are grouped by scene and batched; the blocks are built, and the prompt up to the
+last block (up to 32k positions, the same for every question of the scene) is prefilled,
+once per scene, so each question computes only its own text.
 
 Resumable: answers are appended to a hidden part file headed by the run's fingerprint, so
 a rerun after a crash skips the questions already answered; the finished file is renamed
@@ -73,13 +75,20 @@ class Answerer:
         instruction = self.params.instructions.get(dataset, "")
         for scene, group in by_scene.items():
             blocks = self.sources.blocks(scene, self.vlm.device)
+            prefix = None
             for start in range(0, len(group), self.params.batch_size):
                 batch = group[start : start + self.params.batch_size]
                 embeds = [
                     question_embeddings(self.vlm, user_text(q, instruction), blocks) for q in batch
                 ]
+                if prefix is None and self.params.use_cache:
+                    # The scene's prompt up to its last visual block is prefilled once.
+                    prefix = self.vlm.prefill(embeds[0][: self.vlm.visual_prefix_length(blocks)])
                 texts = self.vlm.generate_from_embeddings(
-                    embeds, self.params.max_new_tokens, use_cache=self.params.use_cache
+                    embeds,
+                    self.params.max_new_tokens,
+                    use_cache=self.params.use_cache,
+                    prefix=prefix,
                 )
                 yield from (record(q, t) for q, t in zip(batch, texts, strict=True))
 

@@ -15,6 +15,7 @@ constructor recipes live in one place (see notes/stack.md §2 for the gotchas th
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import json
@@ -329,6 +330,22 @@ class VLM:
         pieces.append(embed(ids_t[start:]))
         return torch.cat(pieces, dim=0)
 
+    def visual_prefix_length(self, blocks: Sequence[torch.Tensor]) -> int:
+        """Positions of `chat_prompt`'s embeddings up to the end of the last visual block.
+
+        They are the same for every question asked with these blocks: the text before the
+        first `<image>` is fixed, `<image>` is a special token (nothing merges across it), and
+        the placeholders are consecutive.
+        """
+        ids = self.tokenizer(self.chat_prompt("", len(blocks)), add_special_tokens=False)
+        return ids["input_ids"].index(self.image_token_id) + sum(len(b) for b in blocks)
+
+    @torch.inference_mode()
+    def prefill(self, embeds: torch.Tensor) -> PrefixCache:
+        """The KV cache of a prompt prefix [P, D] shared by several questions (one forward)."""
+        embeds = embeds.to(self.device, self.dtype)
+        return PrefixCache(embeds, self.model(inputs_embeds=embeds[None], use_cache=True).cache)
+
     @torch.inference_mode()
     def generate(
         self,
@@ -351,26 +368,46 @@ class VLM:
         max_new_tokens: int = 32,
         use_cache: bool = True,
         min_new_tokens: int = 0,
+        prefix: PrefixCache | None = None,
     ) -> list[str]:
         """Greedy text for a batch of prompts given as input embeddings [L_i, D].
 
-        Left-padded to the longest (zeros, masked out), so every prompt ends where its
-        answer starts. With `use_cache` (the default) transformers' `generate` decodes with
-        the KV cache; without, `greedy_without_cache` re-runs the whole sequence for every
-        new token, as the released code does (`generate` forces the cache on for
-        `inputs_embeds`, so `use_cache=False` cannot be passed through to it).
+        Padded (zeros, masked out) so every prompt ends where its answer starts. With
+        `use_cache` (the default) transformers' `generate` decodes with the KV cache; a
+        `prefix` that every prompt starts with (`prefill`) is then not recomputed: the
+        padding goes between it and the rest. Without `use_cache`, `greedy_without_cache`
+        re-runs the whole sequence for every new token, as the released code does
+        (`generate` forces the cache on for `inputs_embeds`, so it is our own loop).
         """
+        if prefix is not None and use_cache:
+            start = len(prefix.embeds)
+            for e in embeds:
+                if not torch.equal(e[:start].to(self.device, self.dtype), prefix.embeds):
+                    raise ValueError("a prompt does not start with the cached prefix")
+        else:
+            start = 0
         longest = max(e.shape[0] for e in embeds)
         batch = torch.zeros(
             len(embeds), longest, self.hidden_size, device=self.device, dtype=self.dtype
         )
         mask = torch.zeros(len(embeds), longest, dtype=torch.long, device=self.device)
         for row, e in enumerate(embeds):
-            batch[row, longest - e.shape[0] :] = e.to(self.device, self.dtype)
-            mask[row, longest - e.shape[0] :] = 1
+            batch[row, :start] = e[:start].to(self.device, self.dtype)
+            batch[row, longest - e.shape[0] + start :] = e[start:].to(self.device, self.dtype)
+            mask[row, :start] = 1
+            mask[row, longest - e.shape[0] + start :] = 1
         eos = self.tokenizer.convert_tokens_to_ids("<|im_end|>")
         pad = self.tokenizer.pad_token_id or eos
-        if use_cache:
+        if not use_cache:
+            new = greedy_without_cache(
+                self.model, batch, mask, max_new_tokens, min_new_tokens, eos, pad
+            )
+        else:
+            options = {}
+            if prefix is not None:
+                cache = copy.deepcopy(prefix.cache)  # generate extends it in place
+                cache.batch_repeat_interleave(len(embeds))
+                options["cache"] = cache
             new = self.model.generate(
                 inputs_embeds=batch,
                 attention_mask=mask,
@@ -379,12 +416,17 @@ class VLM:
                 do_sample=False,
                 eos_token_id=eos,
                 pad_token_id=pad,
-            )
-        else:
-            new = greedy_without_cache(
-                self.model, batch, mask, max_new_tokens, min_new_tokens, eos, pad
+                **options,
             )
         return [t.strip() for t in self.tokenizer.batch_decode(new, skip_special_tokens=True)]
+
+
+@dataclasses.dataclass(frozen=True)
+class PrefixCache:
+    """A prompt prefix [P, D] and its KV cache (a transformers `DynamicCache`, batch 1)."""
+
+    embeds: torch.Tensor
+    cache: Any
 
 
 def greedy_without_cache(

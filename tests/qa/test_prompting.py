@@ -68,6 +68,29 @@ def test_batched_generation_matches_one_by_one(sharp_tiny_dir: Path) -> None:
     assert vlm.generate_from_embeddings(embeds, 6, use_cache=False, min_new_tokens=6) == forced
 
 
+def test_a_cached_scene_prefix_changes_no_answer(sharp_tiny_dir: Path) -> None:
+    vlm = VLM.load(str(sharp_tiny_dir))
+    torch.manual_seed(1)
+    blocks = split_blocks(5 * torch.randn(2 * TOKENS_PER_BLOCK, D))
+    questions = ("What color is the desk?", "How many chairs are there in the room?", "Is it?")
+    embeds = [question_embeddings(vlm, q, blocks) for q in questions]
+    start = vlm.visual_prefix_length(blocks)
+    # The prefix ends with the last visual row; every question shares it, and no more.
+    assert torch.equal(embeds[0][start - 1], blocks[-1][-1])
+    assert all(torch.equal(e[:start], embeds[0][:start]) for e in embeds)
+    prefix = vlm.prefill(embeds[0][:start])
+    reference = vlm.generate_from_embeddings(embeds, 6, use_cache=False, min_new_tokens=3)
+    for _ in range(2):  # the prefix cache is reused, not consumed
+        got = vlm.generate_from_embeddings(embeds, 6, min_new_tokens=3, prefix=prefix)
+        assert got == reference
+    assert [vlm.generate_from_embeddings([e], 6, prefix=prefix)[0] for e in embeds] == [
+        vlm.generate_from_embeddings([e], 6)[0] for e in embeds
+    ]
+    other = question_embeddings(vlm, "Is it?", split_blocks(torch.randn(2 * TOKENS_PER_BLOCK, D)))
+    with pytest.raises(ValueError, match="does not start with the cached prefix"):
+        vlm.generate_from_embeddings([other], 6, prefix=prefix)
+
+
 def test_selected_must_hold_n_blocks_x_729_rows(tmp_path: Path, selected_writer) -> None:
     path = selected_writer(tmp_path / "s.parquet", np.arange(700), "entropy", 1)
     with pytest.raises(InputError, match="700 rows, but n_blocks 1 needs 729"):
