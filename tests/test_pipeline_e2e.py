@@ -51,6 +51,13 @@ def reproduce_once(clone: Path) -> None:
         sh(["dvc", "repro"], clone)
 
 
+def stages_ran(dvc_output: str) -> set[str]:
+    """The stage names of dvc's "Running stage 'name':" lines."""
+    return {
+        line.split("'")[1] for line in dvc_output.splitlines() if line.startswith("Running stage")
+    }
+
+
 @pytest.mark.slow
 def test_dvc_repro_runs_the_dag_then_is_up_to_date(clone: Path):
     sh(["dvc", "repro"], clone)
@@ -83,7 +90,7 @@ def test_dvc_repro_runs_the_dag_then_is_up_to_date(clone: Path):
 def test_a_sampler_experiment_reruns_only_selection_and_after(clone: Path):
     reproduce_once(clone)
     out = sh(["dvc", "exp", "run", "-S", "sampler=fps"], clone)
-    ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
+    ran = stages_ran(out)
     assert ran == {"select-tokens", "finetune", "answer", "evaluate"}, out
 
 
@@ -91,7 +98,7 @@ def test_a_sampler_experiment_reruns_only_selection_and_after(clone: Path):
 def test_lora_enabled_trains_the_adapter_and_answers_with_it(clone: Path):
     reproduce_once(clone)
     out = sh(["dvc", "exp", "run", "-S", "lora.enabled=true"], clone)
-    ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
+    ran = stages_ran(out)
     assert ran == {"finetune", "answer", "evaluate"}, out
     assert (clone / "data" / "lora" / "adapter_model.safetensors").stat().st_size > 0
     tables = (clone / "reports" / "tables.md").read_text()
