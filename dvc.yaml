@@ -2,6 +2,8 @@ stages:
   synth:
     cmd: splattalk synth --scenes-out data/scenes --qa-out data/qa --splits-out data/splits
     deps:
+      - pipeline/stages/synth.py
+      - pipeline/core
       - pipeline/synth
     params:
       - synth
@@ -14,9 +16,11 @@ stages:
     cmd: splattalk sample-frames --scenes-root ${scenes_root} --out data/views
     deps:
       - ${scenes_root}
-      - pipeline/sample_frames.py
-      - pipeline/scannet.py
-      - pipeline/views.py
+      - pipeline/stages/sample_frames.py
+      - pipeline/artifacts/scannet.py
+      - pipeline/artifacts/views.py
+      - pipeline/artifacts/zarr_groups.py
+      - pipeline/core
     params:
       - sample_frames
     outs:
@@ -26,8 +30,12 @@ stages:
     cmd: splattalk make-tiny-vlm --corpus data/qa --out data/models/tiny-llava-ov
     deps:
       - data/qa
-      - pipeline/tiny_vlm.py
-      - pipeline/vlm.py
+      - pipeline/stages/make_tiny_vlm.py
+      - pipeline/core
+      - pipeline/vlm/checkpoints.py
+      - pipeline/vlm/configs.py
+      - pipeline/vlm/model.py
+      - pipeline/vlm/tiny.py
     params:
       - make_tiny_vlm
     outs:
@@ -38,10 +46,13 @@ stages:
     deps:
       - data/views
       - ${extract_tokens.model}
-      - pipeline/extract_tokens.py
-      - pipeline/vlm.py
-      - pipeline/zarr_store.py
-      - pipeline/views.py
+      - pipeline/stages/extract_tokens.py
+      - pipeline/artifacts/tokens.py
+      - pipeline/artifacts/views.py
+      - pipeline/artifacts/zarr_groups.py
+      - pipeline/core
+      - pipeline/vlm/checkpoints.py
+      - pipeline/vlm/model.py
     params:
       - extract_tokens
     outs:
@@ -54,10 +65,12 @@ stages:
     deps:
       - data/tokens
       - data/splits/scannetv2_train.txt
-      - pipeline/autoencoder.py
-      - pipeline/token_loader.py
-      - pipeline/train_ae.py
-      - pipeline/zarr_store.py
+      - pipeline/stages/train_ae.py
+      - pipeline/artifacts/scannet.py
+      - pipeline/artifacts/tokens.py
+      - pipeline/artifacts/zarr_groups.py
+      - pipeline/autoencoder
+      - pipeline/core
     params:
       - train_ae
     outs:
@@ -79,10 +92,11 @@ stages:
       - data/tokens
       - data/ae/model.safetensors
       - data/ae/config.json
-      - pipeline/autoencoder.py
-      - pipeline/encode_targets.py
-      - pipeline/token_loader.py
-      - pipeline/zarr_store.py
+      - pipeline/stages/encode_targets.py
+      - pipeline/artifacts/tokens.py
+      - pipeline/artifacts/zarr_groups.py
+      - pipeline/autoencoder
+      - pipeline/core
     params:
       - encode_targets
     outs:
@@ -97,7 +111,11 @@ stages:
     deps:
       - data/views
       - data/targets
-      - pipeline/train_splat.py
+      - pipeline/stages/train_splat.py
+      - pipeline/artifacts/gaussians.py
+      - pipeline/artifacts/views.py
+      - pipeline/artifacts/zarr_groups.py
+      - pipeline/core
       - pipeline/freesplat
       - splatcore
     params:
@@ -120,11 +138,12 @@ stages:
     deps:
       - data/views
       - data/splat
-      - pipeline/export_gaussians.py
-      - pipeline/previews.py
-      - pipeline/gaussians.py
+      - pipeline/stages/export_gaussians.py
+      - pipeline/artifacts/gaussians.py
+      - pipeline/artifacts/views.py
+      - pipeline/artifacts/zarr_groups.py
+      - pipeline/core
       - pipeline/freesplat
-      - pipeline/views.py
       - splatcore
     params:
       - export_gaussians
@@ -143,10 +162,14 @@ stages:
       - data/tokens
       - data/ae/model.safetensors
       - data/ae/config.json
-      - pipeline/select_tokens.py
-      - pipeline/samplers.py
-      - pipeline/gaussians.py
-      - pipeline/autoencoder.py
+      - pipeline/stages/select_tokens.py
+      - pipeline/artifacts/gaussians.py
+      - pipeline/artifacts/selected.py
+      - pipeline/artifacts/tokens.py
+      - pipeline/artifacts/zarr_groups.py
+      - pipeline/autoencoder
+      - pipeline/core
+      - pipeline/selection
     params:
       - sampler
       - select_tokens
@@ -165,11 +188,19 @@ stages:
       - data/ae/config.json
       - data/tokens
       - ${answer.model}
-      - pipeline/finetune.py
-      - pipeline/answer.py
-      - pipeline/prompting.py
-      - pipeline/qa_readers.py
-      - pipeline/vlm.py
+      - pipeline/stages/finetune.py
+      - pipeline/artifacts/gaussians.py
+      - pipeline/artifacts/qa.py
+      - pipeline/artifacts/selected.py
+      - pipeline/artifacts/tokens.py
+      - pipeline/artifacts/zarr_groups.py
+      - pipeline/autoencoder
+      - pipeline/core
+      - pipeline/vlm/answerer.py
+      - pipeline/vlm/checkpoints.py
+      - pipeline/vlm/lora.py
+      - pipeline/vlm/model.py
+      - pipeline/vlm/prompting.py
     params:
       - lora
       - answer
@@ -189,10 +220,19 @@ stages:
       - data/tokens
       - data/lora
       - ${answer.model}
-      - pipeline/answer.py
-      - pipeline/prompting.py
-      - pipeline/qa_readers.py
-      - pipeline/vlm.py
+      - pipeline/stages/answer.py
+      - pipeline/artifacts/gaussians.py
+      - pipeline/artifacts/qa.py
+      - pipeline/artifacts/selected.py
+      - pipeline/artifacts/tokens.py
+      - pipeline/artifacts/zarr_groups.py
+      - pipeline/autoencoder
+      - pipeline/core
+      - pipeline/vlm/answerer.py
+      - pipeline/vlm/checkpoints.py
+      - pipeline/vlm/lora.py
+      - pipeline/vlm/model.py
+      - pipeline/vlm/prompting.py
     params:
       - answer
       - lora.enabled
@@ -209,11 +249,14 @@ stages:
       - data/answers
       - data/selected
       - ${score.judge}
-      - pipeline/evaluate.py
-      - pipeline/tables.py
-      - pipeline/paper_results.yaml
+      - pipeline/stages/evaluate.py
+      - pipeline/artifacts/gaussians.py
+      - pipeline/artifacts/qa.py
+      - pipeline/core
       - pipeline/metrics
-      - pipeline/vlm.py
+      - pipeline/vlm/checkpoints.py
+      - pipeline/vlm/model.py
+      - pipeline/vlm/text_lm.py
     params:
       - score
       - answer.model

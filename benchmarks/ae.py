@@ -26,11 +26,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipeline.autoencoder import Autoencoder, AutoencoderConfig, reconstruction_loss
-from pipeline.runtime import resolve_device
-from pipeline.token_loader import TokenLoader, open_token_stores
-from pipeline.train_ae import train_epoch
-from pipeline.zarr_store import create_tokens
+from pipeline.artifacts.tokens import create_tokens, open_token_stores
+from pipeline.autoencoder.batches import TokenLoader
+from pipeline.autoencoder.model import Autoencoder, AutoencoderConfig, reconstruction_loss
+from pipeline.core.distributed import resolve_device
+from pipeline.stages.train_ae import train_epoch
 
 WIDTHS = {
     "paper": ((2048, 1024, 512, 256), (512, 1024, 2048)),
@@ -67,7 +67,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100, help="timed training steps")
     parser.add_argument("--workers", type=int, default=2, help="loader reader threads")
     parser.add_argument("--buffer-frames", type=int, default=8)
-    parser.add_argument("--codec", default="zstd", help="token-store codec (pipeline.zarr_store)")
+    parser.add_argument("--codec", default="zstd", help="token-store codec (artifacts.tokens)")
     parser.add_argument("--device", default="auto")
     parser.add_argument("--json", type=Path, help="write the row here")
     args = parser.parse_args()

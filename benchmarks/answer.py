@@ -18,8 +18,10 @@ import time
 
 import torch
 
-from pipeline import vlm as vlm_module
-from pipeline.prompting import TOKENS_PER_BLOCK, question_embeddings, split_blocks
+from pipeline.artifacts.tokens import TOKENS_PER_BLOCK
+from pipeline.vlm.configs import known_config, random_model
+from pipeline.vlm.model import VLM
+from pipeline.vlm.prompting import question_embeddings, split_blocks
 
 QUESTION = "What color is the chair next to the table?"
 SCENE_QUESTIONS = [f"{QUESTION} Is object {i} on its left?" for i in range(8)]
@@ -30,7 +32,7 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize()
 
 
-def measure(vlm: vlm_module.VLM, n_blocks: int, new_tokens: int) -> dict:
+def measure(vlm: VLM, n_blocks: int, new_tokens: int) -> dict:
     """Prompt tokens, prefill seconds (one forward) and questions/s with the cache on and off."""
     blocks = split_blocks(torch.randn(n_blocks * TOKENS_PER_BLOCK, vlm.hidden_size))
     embeds = question_embeddings(vlm, QUESTION, blocks)
@@ -52,7 +54,7 @@ def measure(vlm: vlm_module.VLM, n_blocks: int, new_tokens: int) -> dict:
     return {"tokens": len(embeds), "prefill_s": prefill, "on": speed[True], "off": speed[False]}
 
 
-def measure_scene(vlm: vlm_module.VLM, n_blocks: int, new_tokens: int, batch: int) -> dict:
+def measure_scene(vlm: VLM, n_blocks: int, new_tokens: int, batch: int) -> dict:
     """Questions/s over one scene's questions: the visual prefix prefilled once, or per batch."""
     blocks = split_blocks(torch.randn(n_blocks * TOKENS_PER_BLOCK, vlm.hidden_size))
     embeds = [question_embeddings(vlm, q, blocks) for q in SCENE_QUESTIONS]
@@ -79,16 +81,16 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=4, help="questions per generate call")
     args = parser.parse_args()
     rows, scene_rows = [], []
-    tiny = vlm_module.VLM.load(args.tiny, device="cpu")
+    tiny = VLM.load(args.tiny, device="cpu")
     for n in args.blocks:
         rows.append(("tiny", "cpu", n, measure(tiny, n, args.new_tokens)))
         scene_rows.append(("tiny", "cpu", n, measure_scene(tiny, n, args.new_tokens, args.batch)))
     if torch.cuda.is_available():
         device = torch.device("cuda")
         for size in args.sizes:
-            config = vlm_module.known_config(size)
-            model = vlm_module.random_model(config, seed=0, dtype=torch.bfloat16, device=device)
-            big = vlm_module.VLM(model, tiny.tokenizer, tiny.normalisation, name=f"random-{size}")
+            config = known_config(size)
+            model = random_model(config, seed=0, dtype=torch.bfloat16, device=device)
+            big = VLM(model, tiny.tokenizer, tiny.normalisation, name=f"random-{size}")
             big.image_token_id = tiny.image_token_id  # the tiny tokenizer's placeholder id
             for n in args.blocks:
                 rows.append((size, "cuda", n, measure(big, n, args.new_tokens)))

@@ -17,7 +17,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import torch
 
-from pipeline.export_gaussians import ExportGaussiansParams, run
+from pipeline.stages.export_gaussians import ExportGaussiansParams, run
 
 
 def measure(views: Path, splat: Path, device: str) -> dict[str, float]:

@@ -5,7 +5,7 @@
     python benchmarks/extract.py --codecs --codec-frames 32                     # the codecs
 
 Models are randomly initialised (`tiny` as make-tiny-vlm builds it, `0.5b` / `7b` from the
-real configs written out in `pipeline.vlm`): speed does not depend on the weights. The
+real configs written out in `pipeline.vlm.model`): speed does not depend on the weights. The
 timed path is the stage's own, `VLM.image_tokens` on uint8 frames plus the float16 copy
 to host, in float32 on CPU and bf16 on CUDA. The floor is the SigLIP tower + projector's
 FLOPs at the device's dense peak. Prints Markdown tables; `--json` saves the rows.
@@ -23,27 +23,30 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipeline import tiny_vlm, vlm
-from pipeline.zarr_store import create_tokens
+from pipeline.artifacts.tokens import create_tokens
+from pipeline.vlm import tiny
+from pipeline.vlm.checkpoints import quiet
+from pipeline.vlm.configs import SIGLIP_MEAN_STD, known_config, random_model, vision_flops
+from pipeline.vlm.model import VLM, Normalisation
 
 # Dense bf16 tensor-core peaks (vendor datasheets, SXM parts): the floor's denominator.
 PEAK_BF16 = {"H100": 989e12, "H200": 989e12, "A100": 312e12}
 CORPUS = ["What color is the chair?", "brown", "How many pillows are on the bed?", "two"]
 
 
-def build(name: str, device: torch.device) -> tuple[vlm.VLM, float]:
+def build(name: str, device: torch.device) -> tuple[VLM, float]:
     """A random model of `name` on `device` (bf16 on CUDA) and the seconds it took."""
     start = time.perf_counter()
     dtype = torch.bfloat16 if device.type == "cuda" else torch.float32
     if name == "tiny":
-        model, processor = tiny_vlm.build(tiny_vlm.TinyVLMParams(), CORPUS)
+        model, processor = tiny.build(tiny.TinyVLMParams(), CORPUS)
         model = model.to(device, dtype)
         tokenizer = processor.tokenizer
     else:
-        model = vlm.random_model(vlm.known_config(name), seed=0, dtype=dtype, device=device)
+        model = random_model(known_config(name), seed=0, dtype=dtype, device=device)
         tokenizer = None
-    norm = vlm.Normalisation(1 / 255, vlm.SIGLIP_MEAN_STD, vlm.SIGLIP_MEAN_STD)
-    return vlm.VLM(model, tokenizer, norm, name=name), time.perf_counter() - start
+    norm = Normalisation(1 / 255, SIGLIP_MEAN_STD, SIGLIP_MEAN_STD)
+    return VLM(model, tokenizer, norm, name=name), time.perf_counter() - start
 
 
 def sync(device: torch.device) -> None:
@@ -51,7 +54,7 @@ def sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def time_extraction(model: vlm.VLM, frames: int, batch: int) -> dict:
+def time_extraction(model: VLM, frames: int, batch: int) -> dict:
     device = model.device
     rng = np.random.default_rng(0)
     rgb = torch.from_numpy(rng.integers(0, 256, (batch, 384, 384, 3), dtype=np.uint8))
@@ -66,7 +69,7 @@ def time_extraction(model: vlm.VLM, frames: int, batch: int) -> dict:
     sync(device)
     seconds = time.perf_counter() - start
     fps = n_batches * batch / seconds
-    flops = vlm.vision_flops(model.model.config)
+    flops = vision_flops(model.model.config)
     row = {
         "model": model.name,
         "device": device_name(device),
@@ -194,7 +197,7 @@ def main() -> None:
         if args.device == "auto"
         else args.device
     )
-    vlm.quiet()
+    quiet()
     results: dict[str, list[dict]] = {"extract": [], "codecs": []}
     for name in filter(None, args.models.split(",")):
         model, built = build(name, device)

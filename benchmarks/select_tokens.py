@@ -4,7 +4,7 @@
     python benchmarks/select_tokens.py --quick  # N = 20k and 100k (entropy on CPU is the slow one)
 
 Random centres in a 6 x 6 x 3 m room and random unit codes (C = 256). Times, in seconds:
-- each sampler of `pipeline.samplers` at each N; entropy decodes with a random decoder of
+- each sampler of `pipeline.selection.samplers` at each N; entropy decodes with a random decoder of
   the paper's widths (256 -> 512 -> 1024 -> 2048 -> D = 3584, GELU between), on CPU only
   up to `--entropy-max-n` (100k: about 20 MFLOP a Gaussian);
 - FPS ours (fpsample's bucket method) against a plain torch FPS loop at a smaller N;
@@ -25,19 +25,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipeline import samplers
-from pipeline.autoencoder import Autoencoder, AutoencoderConfig
-from pipeline.gaussians import Gaussians, read_parquet, write_parquet
-from pipeline.runtime import resolve_device
+from pipeline.artifacts.gaussians import GaussianTable, read_parquet, write_parquet
+from pipeline.autoencoder.model import Autoencoder, AutoencoderConfig
+from pipeline.core.distributed import resolve_device
+from pipeline.selection import samplers
 
 N_BLOCKS = 44  # K = 32,076
 
 
-def room(n: int, code_dim: int, seed: int = 0) -> Gaussians:
+def room(n: int, code_dim: int, seed: int = 0) -> GaussianTable:
     rng = np.random.default_rng(seed)
     codes = rng.standard_normal((n, code_dim), dtype=np.float32)
     quats = rng.standard_normal((n, 4), dtype=np.float32)
-    return Gaussians(
+    return GaussianTable(
         means=rng.uniform([0, 0, 0], [6, 6, 3], (n, 3)),
         quats=quats / np.linalg.norm(quats, axis=1, keepdims=True),
         scales=rng.uniform(0.005, 0.05, (n, 3)),
@@ -74,7 +74,7 @@ def table(rows: list[dict[str, object]]) -> str:
 
 
 def sampler_runs(
-    gaussians: Gaussians, decode: samplers.Decoder, chunk: int
+    gaussians: GaussianTable, decode: samplers.Decoder, chunk: int
 ) -> dict[str, Callable[[], object]]:
     """The samplers on one scene, each a call with its own seeded generator."""
     g, rng = gaussians, np.random.default_rng

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import torch
 
+from pipeline.core.params import load_section
 from pipeline.freesplat.config import FreeSplatConfig
 from pipeline.freesplat.cost_volume import select_sources
 from pipeline.freesplat.fusion import view_triplets
@@ -27,8 +28,7 @@ from pipeline.freesplat.geometry import scale_intrinsics
 from pipeline.freesplat.losses import SplatLoss
 from pipeline.freesplat.model import FreeSplat
 from pipeline.freesplat.render import render
-from pipeline.params import load_section
-from pipeline.train_splat import TrainSplatParams
+from pipeline.stages.train_splat import TrainSplatParams
 from splatcore.cameras import orbit
 
 PARTS = ("encoder", "fusion", "rendering", "loss", "backward")

@@ -1,7 +1,12 @@
 """The `splattalk` command-line app: one sub-command per pipeline stage.
 
-Each command parses its options, reads its section of `params.yaml` and calls the stage's
-`run`; bad input (an `InputError`) becomes a one-line message and exit status 2.
+Each command parses its options, reads its params from `params.yaml` (`--params` for another
+file) and calls its stage's `run` (`pipeline.stages.<command>`); nothing here changes an
+output. Most commands read one section, named after the command; `select-tokens`,
+`evaluate` and `ablate` also read the top-level `sampler`, `answer` and `ask` read
+`lora.enabled`, `finetune` reads `lora` and `answer`, and `evaluate` reads `score`,
+`answer`, `select_tokens.n_blocks` and `lora.enabled` (for its table row). Bad input (an
+`InputError`) becomes a one-line message and exit status 2.
 """
 
 from __future__ import annotations
@@ -14,8 +19,8 @@ from typing import Annotated, TypeVar
 
 import typer
 
-from pipeline.errors import InputError
-from pipeline.params import DEFAULT_PARAMS
+from pipeline.core.errors import InputError
+from pipeline.core.params import DEFAULT_PARAMS
 
 app = typer.Typer(
     help="SplatTalk: 3D question answering from posed RGB images. One command per stage.",
@@ -68,8 +73,8 @@ def synth_command(
     seed: SeedOption = None,
 ) -> None:
     """Procedural rooms in the ScanNet export layout, with ScanQA/SQA3D/MSQA questions."""
-    from pipeline import synth
-    from pipeline.params import load_section
+    from pipeline.core.params import load_section
+    from pipeline.stages import synth
 
     params = load_section(synth.SynthParams, "synth", params_file)
     if seed is not None:
@@ -92,8 +97,8 @@ def sample_frames_command(
     seed: SeedOption = None,
 ) -> None:
     """F frames per scene, uniform over frames with a finite pose, into `<out>/<scene>.zarr`."""
-    from pipeline import sample_frames
-    from pipeline.params import load_section
+    from pipeline.core.params import load_section
+    from pipeline.stages import sample_frames
 
     params = load_section(sample_frames.SampleFramesParams, "sample_frames", params_file)
     if seed is not None:
@@ -113,13 +118,13 @@ def make_tiny_vlm_command(
     seed: SeedOption = None,
 ) -> None:
     """A random tiny LLaVA-OneVision (the real 27x27 token grid), tokenizer trained in code."""
-    from pipeline import tiny_vlm
-    from pipeline.params import load_section
+    from pipeline.core.params import load_section
+    from pipeline.stages import make_tiny_vlm
 
-    params = load_section(tiny_vlm.TinyVLMParams, "make_tiny_vlm", params_file)
+    params = load_section(make_tiny_vlm.TinyVLMParams, "make_tiny_vlm", params_file)
     if seed is not None:
         params.seed = seed
-    tiny_vlm.run(params, corpus, out)
+    make_tiny_vlm.run(params, corpus, out)
 
 
 @stage_command("extract-tokens")
@@ -138,8 +143,8 @@ def extract_tokens_command(
     device: DeviceOption = "auto",
 ) -> None:
     """LLaVA-OneVision's visual tokens [F, 729, D] per scene; resumable; sharded under torchrun."""
-    from pipeline import extract_tokens
-    from pipeline.params import load_section
+    from pipeline.core.params import load_section
+    from pipeline.stages import extract_tokens
 
     params = load_section(extract_tokens.ExtractTokensParams, "extract_tokens", params_file)
     if model is not None:
@@ -166,8 +171,8 @@ def train_ae_command(
     seed: SeedOption = None,
 ) -> None:
     """One autoencoder over the training scenes' tokens: D -> C on the unit sphere -> D."""
-    from pipeline import train_ae
-    from pipeline.params import load_section
+    from pipeline.core.params import load_section
+    from pipeline.stages import train_ae
 
     params = load_section(train_ae.TrainAEParams, "train_ae", params_file)
     if seed is not None:
@@ -190,8 +195,8 @@ def encode_targets_command(
     device: DeviceOption = "auto",
 ) -> None:
     """Every frame's tokens -> codes [F, 27, 27, C] on the unit sphere (language-field targets)."""
-    from pipeline import encode_targets
-    from pipeline.params import load_section
+    from pipeline.core.params import load_section
+    from pipeline.stages import encode_targets
 
     params = load_section(encode_targets.EncodeTargetsParams, "encode_targets", params_file)
     encode_targets.run(params, tokens, ae, out, device=device)
@@ -222,8 +227,8 @@ def train_splat_command(
     seed: SeedOption = None,
 ) -> None:
     """Train the feed-forward splat model with a language head; resumable; DDP under torchrun."""
-    from pipeline import train_splat
-    from pipeline.params import load_section
+    from pipeline.core.params import load_section
+    from pipeline.stages import train_splat
 
     params = load_section(train_splat.TrainSplatParams, "train_splat", params_file)
     if seed is not None:
@@ -266,8 +271,8 @@ def score_command(
     device: DeviceOption = "auto",
 ) -> None:
     """Metrics of a predictions JSONL against a benchmark's annotations (values x100, plus n)."""
-    from pipeline.metrics import score
-    from pipeline.params import load_section
+    from pipeline.core.params import load_section
+    from pipeline.stages import score
 
     params = load_section(score.ScoreParams, "score", params_file)
     overrides = {"prediction_field": prediction_field, "protocol": protocol, "judge": judge}
@@ -296,8 +301,8 @@ def export_gaussians_command(
     device: DeviceOption = "auto",
 ) -> None:
     """Each scene's Gaussians (all its views as context) as Parquet + PLY, with a preview PNG."""
-    from pipeline import export_gaussians
-    from pipeline.params import load_section
+    from pipeline.core.params import load_section
+    from pipeline.stages import export_gaussians
 
     params = load_section(export_gaussians.ExportGaussiansParams, "export_gaussians", params_file)
     export_gaussians.run(params, views, splat, out, previews, device=device, only_scene=scene)
@@ -327,13 +332,14 @@ def select_tokens_command(
     seed: SeedOption = None,
 ) -> None:
     """The K = min(n_blocks, N // 729) x 729 tokens of each scene, by the top-level `sampler`."""
-    from pipeline import select_tokens
-    from pipeline.params import load_section
+    from pipeline.artifacts.selected import read_sampler
+    from pipeline.core.params import load_section
+    from pipeline.stages import select_tokens
 
     params = load_section(select_tokens.SelectTokensParams, "select_tokens", params_file)
     if seed is not None:
         params.seed = seed
-    sampler = sampler or select_tokens.read_sampler(params_file)
+    sampler = sampler or read_sampler(params_file)
     select_tokens.run(params, sampler, gaussians, tokens, ae, out, device=device, only_scene=scene)
 
 
@@ -360,12 +366,14 @@ def answer_command(
     device: DeviceOption = "auto",
 ) -> None:
     """Answer each dataset's questions from the selected 3D tokens; sharded under torchrun."""
-    from pipeline import answer, finetune
-    from pipeline.params import load_section
-    from pipeline.prompting import SceneInputs
+    from pipeline.core.params import load_section
+    from pipeline.stages import answer
+    from pipeline.vlm.answerer import AnswerParams
+    from pipeline.vlm.lora import LoraParams
+    from pipeline.vlm.prompting import SceneInputs
 
-    params = load_section(answer.AnswerParams, "answer", params_file)
-    lora = load_section(finetune.LoraParams, "lora", params_file)
+    params = load_section(AnswerParams, "answer", params_file)
+    lora = load_section(LoraParams, "lora", params_file)
     answer.run(
         params,
         qa,
@@ -391,14 +399,16 @@ def finetune_command(
     seed: SeedOption = None,
 ) -> None:
     """LoRA on the LLM, trained on the training questions with the same 3D tokens."""
-    from pipeline import answer, finetune
-    from pipeline.params import load_section
-    from pipeline.prompting import SceneInputs
+    from pipeline.core.params import load_section
+    from pipeline.stages import finetune
+    from pipeline.vlm.answerer import AnswerParams
+    from pipeline.vlm.lora import LoraParams
+    from pipeline.vlm.prompting import SceneInputs
 
-    lora = load_section(finetune.LoraParams, "lora", params_file)
+    lora = load_section(LoraParams, "lora", params_file)
     if seed is not None:
         lora.seed = seed
-    params = load_section(answer.AnswerParams, "answer", params_file)
+    params = load_section(AnswerParams, "answer", params_file)
     inputs = SceneInputs(selected, gaussians, ae, tokens)
     finetune.run(lora, params, qa, inputs, out, device=device)
 
@@ -424,23 +434,25 @@ def evaluate_command(
     device: DeviceOption = "auto",
 ) -> None:
     """Score every answered dataset; write DVC metrics and the paper's Tables 1 and 2."""
-    from pipeline import answer, evaluate, finetune, select_tokens
-    from pipeline.metrics import score
-    from pipeline.params import load_section
-    from pipeline.tables import RunSettings
+    from pipeline.artifacts.selected import read_sampler
+    from pipeline.core.params import load_section
+    from pipeline.metrics.score import ScoreParams
+    from pipeline.metrics.tables import RunSettings
+    from pipeline.stages import evaluate
+    from pipeline.stages.select_tokens import SelectTokensParams
+    from pipeline.vlm.answerer import AnswerParams
+    from pipeline.vlm.lora import LoraParams
 
-    answer_params = load_section(answer.AnswerParams, "answer", params_file)
+    answer_params = load_section(AnswerParams, "answer", params_file)
     settings = RunSettings(
         model=answer_params.model,
-        sampler=select_tokens.read_sampler(params_file),
-        n_blocks=load_section(
-            select_tokens.SelectTokensParams, "select_tokens", params_file
-        ).n_blocks,
-        lora=load_section(finetune.LoraParams, "lora", params_file).enabled,
+        sampler=read_sampler(params_file),
+        n_blocks=load_section(SelectTokensParams, "select_tokens", params_file).n_blocks,
+        lora=load_section(LoraParams, "lora", params_file).enabled,
     )
     evaluate.run(
-        load_section(score.ScoreParams, "score", params_file),
-        answer_params,
+        load_section(ScoreParams, "score", params_file),
+        answer_params.benchmarks,
         settings,
         qa,
         answers,
@@ -464,11 +476,12 @@ def ablate_command(
     params_file: ParamsOption = DEFAULT_PARAMS,
 ) -> None:
     """Run the sampler and token-count ablations as DVC experiments; write their tables."""
-    from pipeline import ablate, select_tokens
-    from pipeline.params import load_section
+    from pipeline.artifacts.selected import read_sampler
+    from pipeline.core.params import load_section
+    from pipeline.stages import ablate
 
     params = load_section(ablate.AblateParams, "ablate", params_file)
-    sampler = select_tokens.read_sampler(params_file)
+    sampler = read_sampler(params_file)
     ablate.run(params, sampler, repo, markdown, chart, report_only=report_only)
 
 
@@ -491,15 +504,17 @@ def ask_command(
     device: DeviceOption = "auto",
 ) -> None:
     """Answer one question about a processed scene (optionally only about a region of it)."""
-    from pipeline import answer, ask, finetune
-    from pipeline.params import load_section
-    from pipeline.prompting import SceneInputs
-    from pipeline.sharding import device_for_rank
+    from pipeline.core.distributed import device_for_rank
+    from pipeline.core.params import load_section
+    from pipeline.stages import ask
+    from pipeline.vlm.answerer import AnswerParams, load_answerer
+    from pipeline.vlm.lora import LoraParams
+    from pipeline.vlm.prompting import SceneInputs
 
-    params = load_section(answer.AnswerParams, "answer", params_file)
-    lora = load_section(finetune.LoraParams, "lora", params_file)
+    params = load_section(AnswerParams, "answer", params_file)
+    lora = load_section(LoraParams, "lora", params_file)
     region = ask.parse_region(near, radius, box)
-    answerer = answer.load_answerer(
+    answerer = load_answerer(
         params,
         SceneInputs(selected, gaussians, ae, tokens),
         device_for_rank(device),

@@ -9,8 +9,8 @@ import pytest
 from scannet_factory import make_scene
 from typer.testing import CliRunner
 
+from pipeline.artifacts.views import read_views
 from pipeline.cli import app
-from pipeline.views import read_views
 
 runner = CliRunner()
 

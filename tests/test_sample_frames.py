@@ -10,8 +10,8 @@ import pytest
 from PIL import Image
 from scannet_factory import make_scene
 
-from pipeline.sample_frames import CropGeometry, SampleFramesParams, choose_frames, run
-from pipeline.views import open_views, read_views
+from pipeline.artifacts.views import open_views, read_views
+from pipeline.stages.sample_frames import CropGeometry, SampleFramesParams, choose_frames, run
 
 PARAMS = SampleFramesParams(count=4, seed=3, vlm_size=24, splat_height=8, splat_width=8)
 

@@ -13,8 +13,8 @@ from PIL import Image
 from scannet_factory import look_pose, make_scene, write_pose
 from typer.testing import CliRunner
 
+from pipeline.artifacts.scannet import open_scene
 from pipeline.cli import app
-from pipeline.scannet import open_scene
 
 
 def run_sample_frames(scenes: Path, out: Path, count: int = 6):

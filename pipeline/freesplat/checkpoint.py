@@ -15,7 +15,7 @@ from typing import Any
 import torch
 from safetensors.torch import load_file, save_file
 
-from pipeline.atomic import atomic_path
+from pipeline.core.atomic import atomic_path
 
 STATE = "state.json"
 

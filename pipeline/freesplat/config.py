@@ -1,6 +1,6 @@
 """The FreeSplat model's configuration: one dataclass, saved as JSON beside the weights.
 
-Defaults are the paper's setting (notes/method.md §3); the demo profile in params.yaml
+Defaults are the paper's setting (docs/freesplat.md); the demo profile in params.yaml
 shrinks the backbone, the widths and the number of depth planes.
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from pipeline.params import from_mapping
+from pipeline.core.params import from_mapping
 
 
 @dataclasses.dataclass

@@ -9,9 +9,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from pipeline.errors import InputError
-from pipeline.views import read_views
-from pipeline.zarr_store import open_store
+from pipeline.artifacts.views import read_views
+from pipeline.artifacts.zarr_groups import open_store
+from pipeline.core.errors import InputError
 
 
 @dataclasses.dataclass

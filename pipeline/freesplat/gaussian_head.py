@@ -13,10 +13,10 @@ import dataclasses
 import torch
 from torch import Tensor, nn
 
+from pipeline.artifacts.gaussians import SH_C0
 from pipeline.freesplat.config import FreeSplatConfig
 from pipeline.freesplat.fusion import Triplets
 from pipeline.freesplat.geometry import matrix_to_quaternion, quaternion_multiply
-from pipeline.gaussians import SH_C0
 
 
 @dataclasses.dataclass

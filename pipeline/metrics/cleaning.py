@@ -1,7 +1,7 @@
 """Answer normalisation before matching: LEO's `clean_answer` and the per-protocol variants.
 
 LEO's rule (embodied-generalist `data/data_utils.py::clean_answer`, shared by MSR3D, Chat-Scene
-and LLaVA-3D), rebuilt from its documented steps (notes/benchmarks.md §3.2), in its order:
+and LLaVA-3D), rebuilt from its documented steps, in its order:
 lower-case; trim and collapse spaces; delete every character outside letters, digits, comma,
 apostrophe, whitespace, hyphen and colon; whole-word typo fixes; whole-word numbers to words;
 a trailing digit after letters dropped; articles before a word dropped; backwards -> backward.

@@ -16,7 +16,7 @@ import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from pipeline.progress import track
+from pipeline.core.progress import track
 
 PROMPT_PATH = Path(__file__).with_name("judge_prompt.txt")
 PLACEHOLDERS = ("question", "answer", "ground_truth")

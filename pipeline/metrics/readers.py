@@ -1,8 +1,9 @@
-"""What scoring reads: a predictions JSONL and the answers of one benchmark's annotation file.
+"""What scoring reads: a predictions JSONL, and the references of one benchmark's annotations.
 
 Predictions: one JSON object per line with `question_id` and a prediction field (our answers
-JSONL, or any model's file, e.g. LLaVA-3D's `text`). Annotations: question_id -> answers (and
-the question and type for MSQA). Keys are compared as strings (SQA3D's ids are integers).
+JSONL, or any model's file, e.g. LLaVA-3D's `text`). References: question_id -> answers (and
+the question and type for MSQA), projected from the records of the benchmark's one reader
+(`pipeline.artifacts.qa`). Keys are compared as strings (SQA3D's ids are integers).
 """
 
 from __future__ import annotations
@@ -12,9 +13,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from pipeline.errors import InputError
+from pipeline.artifacts.qa import read_msqa, read_scanqa, read_sqa3d_annotations
+from pipeline.core.errors import InputError
 from pipeline.metrics.llm_match import column_of
-from pipeline.qa_readers import load_json
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,81 +86,46 @@ def read_predictions(
     return Predictions(path, by_id, line_of, bad)
 
 
-def _answers(value: Any, where: str) -> tuple[str, ...]:
-    if not isinstance(value, list) or not value or not all(isinstance(a, str) for a in value):
-        raise InputError(where, "answers must be a non-empty list of strings")
-    return tuple(value)
+def _scored(qid: str | int, answers: tuple[str, ...], where: str) -> str:
+    """The string key of a question that can be scored: one with at least one answer."""
+    if not answers:
+        raise InputError(where, "no answers to score against (ScanQA's test split is scored "
+                                "on EvalAI only)")  # fmt: skip
+    return str(qid)
 
 
-def _records(data: Any, path: Path, what: str) -> list[dict[str, Any]]:
-    if not isinstance(data, list) or not all(isinstance(r, dict) for r in data):
-        raise InputError(path, f"expected {what}: a JSON list of question records")
-    return data
+def scanqa_references(path: Path) -> dict[str, Reference]:
+    """ScanQA (`ScanQA_v1.0_<split>.json`): every question's answers and text."""
+    return {
+        _scored(q.question_id, q.answers, f"{path}[{i}]"): Reference(q.answers, q.question)
+        for i, q in enumerate(_nonempty(read_scanqa(path), path))
+    }
 
 
-def _index(refs: list[tuple[str, Reference]], path: Path) -> dict[str, Reference]:
-    table: dict[str, Reference] = {}
-    for qid, ref in refs:
-        if qid in table:
-            raise InputError(path, f"question_id {qid} appears twice")
-        table[qid] = ref
-    if not table:
-        raise InputError(path, "no questions")
-    return table
-
-
-def read_scanqa(path: Path) -> dict[str, Reference]:
-    """ScanQA (`ScanQA_v1.0_<split>.json`): a list of {question_id, answers, question, ...}."""
-    refs = []
-    for i, record in enumerate(_records(load_json(path), path, "a ScanQA file")):
-        where = f"{path} [record {i}]"
-        if "answers" not in record:
-            raise InputError(where, "no answers (ScanQA test splits are scored on EvalAI only)")
-        qid = _question_id(record.get("question_id"), where)
-        refs.append(
-            (qid, Reference(_answers(record["answers"], where), record.get("question", "")))
-        )
-    return _index(refs, path)
-
-
-def read_sqa3d(path: Path) -> dict[str, Reference]:
+def sqa3d_references(path: Path) -> dict[str, Reference]:
     """SQA3D's annotation file (`v1_balanced_sqa_annotations_<split>_scannetv2.json`)."""
-    data = load_json(path)
-    if isinstance(data, dict) and "questions" in data and "annotations" not in data:
-        raise InputError(
-            path,
-            "this is SQA3D's question file; --annotations takes the "
-            "annotation file (v1_balanced_sqa_annotations_*)",
-        )
-    if not isinstance(data, dict) or not isinstance(data.get("annotations"), list):
-        raise InputError(path, "expected SQA3D's annotation file: an object with 'annotations'")
-    refs = []
-    for i, record in enumerate(data["annotations"]):
-        where = f"{path} [annotation {i}]"
-        answers = record.get("answers") if isinstance(record, dict) else None
-        if not isinstance(answers, list) or not all(isinstance(a, dict) for a in answers):
-            raise InputError(where, "answers must be a list of {answer, ...} objects")
-        texts = _answers([a.get("answer") for a in answers], where)
-        refs.append((_question_id(record.get("question_id"), where), Reference(texts)))
-    return _index(refs, path)
+    answers = read_sqa3d_annotations(path)
+    return {
+        _scored(qid, texts, f"{path}[{i}]"): Reference(texts)
+        for i, (qid, texts) in enumerate(_nonempty(list(answers.items()), path))
+    }
 
 
-def read_msqa(path: Path) -> dict[str, Reference]:
-    """MSQA (`msqa_<source>_<split>.json`): a list of {index, question, answers, type, ...}.
-
-    Keyed by `question_id` where a record has one, else by its `index`.
-    """
-    refs = []
-    for i, record in enumerate(_records(load_json(path), path, "an MSQA file")):
-        where = f"{path} [record {i}]"
-        qid = _question_id(record.get("question_id", record.get("index")), where)
-        question, qtype = record.get("question"), record.get("type")
-        if not isinstance(question, str) or not isinstance(qtype, str):
-            raise InputError(where, "question and type must be strings")
-        if column_of(qtype) is None:
-            raise InputError(where, f"type {qtype!r} is none of MSQA's nine categories")
-        refs.append((qid, Reference(_answers(record.get("answers"), where), question, qtype)))
-    return _index(refs, path)
+def msqa_references(path: Path) -> dict[str, Reference]:
+    """MSQA (`msqa_<source>_<split>.json`): answers, question and type (LLM-Match's columns)."""
+    refs = {}
+    for i, q in enumerate(_nonempty(read_msqa(path), path)):
+        where = f"{path}[{i}]"
+        if column_of(q.type) is None:
+            raise InputError(where, f"type {q.type!r} is none of MSQA's nine categories")
+        refs[_scored(q.question_id, q.answers, where)] = Reference(q.answers, q.question, q.type)
+    return refs
 
 
-READERS = {"scanqa": read_scanqa, "sqa3d": read_sqa3d, "msqa": read_msqa}
+def _nonempty(records: list, path: Path) -> list:
+    if not records:
+        raise InputError(path, "no questions")
+    return records
+
+
+READERS = {"scanqa": scanqa_references, "sqa3d": sqa3d_references, "msqa": msqa_references}

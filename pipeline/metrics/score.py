@@ -1,6 +1,6 @@
 """`splattalk score`: metrics of a predictions JSONL against a benchmark's annotation file.
 
-`score(...)` returns the DESIGN.md metric keys (values x100, plus `n`) with the protocol and
+`score(...)` returns the docs/design.md metric keys (values x100, plus `n`) with the protocol and
 bookkeeping; the CLI and the `evaluate` stage both call it, `run` also writes the JSON file.
 
 Protocols for ScanQA / SQA3D (see README "Scoring"): `leo` (LEO's cleaning and sequential
@@ -18,13 +18,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from pipeline.atomic import atomic_path
-from pipeline.errors import InputError
+from pipeline.core.atomic import atomic_path
+from pipeline.core.errors import InputError
 from pipeline.metrics import captions, llm_match
 from pipeline.metrics.cleaning import CLEANERS
 from pipeline.metrics.matching import MATCHERS
 from pipeline.metrics.readers import READERS, Predictions, Reference, read_predictions
-from pipeline.progress import StageTimer
 
 DATASETS = tuple(READERS)
 PROTOCOLS = tuple(CLEANERS)
@@ -184,30 +183,3 @@ def lazy_judge(params: ScoreParams, device: str) -> llm_match.Judge:
         )
 
     return lambda prompt: loaded()(prompt)
-
-
-def run(
-    params: ScoreParams,
-    dataset: str,
-    predictions: Path,
-    annotations: Path,
-    out: Path,
-    skip_bad_lines: bool = False,
-    device: str = "auto",
-) -> dict[str, Any]:
-    """Score, write `out` (JSON) atomically and print the summary line; returns the metrics."""
-    timer = StageTimer("score", "questions")
-    judge = lazy_judge(params, device) if dataset == "msqa" else None
-    metrics = score(
-        dataset,
-        predictions,
-        annotations,
-        params.protocol,
-        prediction_field=params.prediction_field,
-        skip_bad_lines=skip_bad_lines,
-        judge=judge,
-        judge_name=params.judge,
-    )
-    write_metrics(metrics, out)
-    timer.summary(metrics["n"], extra=summary(metrics))
-    return metrics

@@ -1,6 +1,2 @@
-"""The `synth` stage: procedural rooms in ScanNet export layout, with ScanQA/SQA3D/MSQA QA."""
-
-from pipeline.synth.params import SynthParams
-from pipeline.synth.stage import run
-
-__all__ = ["SynthParams", "run"]
+"""Procedural rooms in the ScanNet export layout and their ScanQA/SQA3D/MSQA questions (the
+library behind the demo's `synth` stage, `pipeline.stages.synth`)."""

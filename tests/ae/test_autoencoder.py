@@ -10,17 +10,18 @@ import pytest
 import torch
 import zarr
 
-import pipeline.token_loader as token_loader
-from pipeline.autoencoder import (
+import pipeline.autoencoder.batches as token_loader
+from pipeline.artifacts.scannet import read_split
+from pipeline.artifacts.tokens import create_tokens, open_token_stores
+from pipeline.autoencoder.batches import TokenLoader
+from pipeline.autoencoder.model import (
     Autoencoder,
     AutoencoderConfig,
     load_autoencoder,
     reconstruction_loss,
     save_autoencoder,
 )
-from pipeline.errors import InputError
-from pipeline.token_loader import TokenLoader, open_token_stores, read_split
-from pipeline.zarr_store import create_tokens
+from pipeline.core.errors import InputError
 
 SMALL = AutoencoderConfig(in_dim=16, encoder_dims=(32, 16, 8), decoder_dims=(16, 32))
 ATTRS = {"model": "synthetic", "revision": None, "vision_feature_layer": -1, "grid": [3, 3]}

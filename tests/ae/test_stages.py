@@ -16,13 +16,13 @@ import pytest
 import torch
 import zarr
 
-from pipeline.autoencoder import load_autoencoder
-from pipeline.encode_targets import EncodeTargetsParams
-from pipeline.encode_targets import run as encode_targets
-from pipeline.errors import InputError
-from pipeline.train_ae import TrainAEParams
-from pipeline.train_ae import run as train_ae
-from pipeline.zarr_store import create_tokens
+from pipeline.artifacts.tokens import create_tokens
+from pipeline.autoencoder.model import load_autoencoder
+from pipeline.core.errors import InputError
+from pipeline.stages.encode_targets import EncodeTargetsParams
+from pipeline.stages.encode_targets import run as encode_targets
+from pipeline.stages.train_ae import TrainAEParams
+from pipeline.stages.train_ae import run as train_ae
 
 D, RANK, FRAMES = 64, 8, 4
 ATTRS = {"model": "synthetic", "revision": None, "vision_feature_layer": -1, "grid": [27, 27]}
@@ -153,7 +153,7 @@ def test_encode_targets_rejects_tokens_of_another_width(trained: Path, tmp_path:
 SCRIPT = """
 import sys
 from pathlib import Path
-from pipeline.train_ae import TrainAEParams, run
+from pipeline.stages.train_ae import TrainAEParams, run
 params = TrainAEParams(encoder_dims=[32, 16], decoder_dims=[16], epochs=2, frames_per_scene=0)
 run(params, Path(sys.argv[1]), Path(sys.argv[2]), device="cpu")
 """

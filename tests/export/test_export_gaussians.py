@@ -16,15 +16,15 @@ from PIL import Image
 from plyfile import PlyData
 from typer.testing import CliRunner
 
-from pipeline import export_gaussians
+from pipeline.artifacts.gaussians import SH_C0, ply_properties, read_metadata
+from pipeline.artifacts.views import read_views
 from pipeline.cli import app
-from pipeline.errors import InputError
-from pipeline.export_gaussians import ExportGaussiansParams, view_tensors, world_sh
+from pipeline.core.distributed import Shard
+from pipeline.core.errors import InputError
 from pipeline.freesplat.model import FreeSplat, save_model
 from pipeline.freesplat.render import sh_basis
-from pipeline.gaussians import SH_C0, ply_properties, read_metadata
-from pipeline.sharding import Shard
-from pipeline.views import read_views
+from pipeline.stages import export_gaussians
+from pipeline.stages.export_gaussians import ExportGaussiansParams, view_tensors, world_sh
 
 CODE_DIM = 8
 SCENES = ("wall0000_00", "wall0001_00")

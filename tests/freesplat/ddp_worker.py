@@ -19,8 +19,8 @@ from torch.nn.parallel import DistributedDataParallel
 from pipeline.freesplat.data import Batch, load_scene
 from pipeline.freesplat.losses import SplatLoss
 from pipeline.freesplat.model import FreeSplat
-from pipeline.train_ae import distributed
-from pipeline.train_splat import step_loss
+from pipeline.stages.train_ae import distributed
+from pipeline.stages.train_splat import step_loss
 
 
 def main(root: Path, mode: str) -> None:

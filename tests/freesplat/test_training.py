@@ -13,8 +13,8 @@ import torch
 from freesplat.wall import tiny_params, write_scene
 from safetensors.torch import load_file
 
-from pipeline import train_splat
 from pipeline.freesplat.checkpoint import checkpoints
+from pipeline.stages import train_splat
 
 
 def train(tmp: Path, scene: tuple[Path, Path], params, name: str = "run") -> dict:

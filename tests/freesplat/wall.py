@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from pipeline.views import Views, write_views
+from pipeline.artifacts.views import Views, write_views
 
 WALL_Z = 3.0
 FRAME_W, FRAME_H = 40, 32  # the full frame; the splat image is its centre 32 x 32
@@ -96,7 +96,7 @@ def write_scene(root: Path, name: str = "wall0000_00", frames: int = 6, code_dim
 
 def tiny_params(**overrides):
     """A tiny model and schedule that trains in about a second a step on a laptop CPU."""
-    from pipeline.train_splat import TrainSplatParams
+    from pipeline.stages.train_splat import TrainSplatParams
 
     model = dict(
         backbone="lcnet_050", pretrained=False, latent_dim=16, num_views=4, num_planes=16,

@@ -7,13 +7,13 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from pipeline.gaussians import Gaussians
+from pipeline.artifacts.gaussians import GaussianTable
 
 
-def _random_gaussians(n: int, code_dim: int = 16, seed: int = 0) -> Gaussians:
+def _random_gaussians(n: int, code_dim: int = 16, seed: int = 0) -> GaussianTable:
     rng = np.random.default_rng(seed)
     quats = rng.standard_normal((n, 4))
-    return Gaussians(
+    return GaussianTable(
         means=rng.uniform(-3, 3, (n, 3)),
         quats=quats / np.linalg.norm(quats, axis=1, keepdims=True),
         scales=rng.uniform(0.001, 0.2, (n, 3)),
@@ -31,7 +31,7 @@ def _clustered_cloud(n_cluster: int, n_sparse: int, seed: int = 0) -> np.ndarray
 
 
 @pytest.fixture(scope="session")
-def make_gaussians() -> Callable[..., Gaussians]:
+def make_gaussians() -> Callable[..., GaussianTable]:
     """`make_gaussians(n, code_dim=16, seed=0)`: every attribute random in its valid range."""
     return _random_gaussians
 

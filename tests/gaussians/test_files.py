@@ -1,4 +1,4 @@
-"""`data/gaussians/<scene>.parquet` and `.ply`: the DESIGN.md schema, exact round trips."""
+"""`data/gaussians/<scene>.parquet` and `.ply`: the docs/design.md schema, exact round trips."""
 
 from __future__ import annotations
 
@@ -11,17 +11,17 @@ import pyarrow.parquet as pq
 import pytest
 from plyfile import PlyData
 
-from pipeline.errors import InputError
-from pipeline.gaussians import (
+from pipeline.artifacts.gaussians import (
     COLUMNS,
     SH_C0,
-    Gaussians,
+    GaussianTable,
     ply_properties,
     read_metadata,
     read_parquet,
     write_parquet,
     write_ply,
 )
+from pipeline.core.errors import InputError
 
 SCALARS = ["x", "y", "z", "qw", "qx", "qy", "qz", "sx", "sy", "sz", "opacity", "r", "g", "b"]
 
@@ -52,7 +52,7 @@ def test_schema_and_metadata(written):
 
 def test_round_trip_is_exact(written):
     path, gaussians = written
-    back = Gaussians(**read_parquet(path))
+    back = GaussianTable(**read_parquet(path))
     for name in COLUMNS:
         a, b = getattr(gaussians, name), getattr(back, name)
         assert a.shape == b.shape and a.dtype == b.dtype == np.float32

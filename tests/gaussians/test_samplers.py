@@ -7,8 +7,8 @@ import pytest
 import torch
 from scipy.spatial import cKDTree
 
-from pipeline import samplers
-from pipeline.errors import InputError
+from pipeline.core.errors import InputError
+from pipeline.selection import samplers
 
 N = 3 * 729 + 100  # three whole blocks and a remainder
 

@@ -12,11 +12,11 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from pipeline.autoencoder import Autoencoder, AutoencoderConfig, save_autoencoder
-from pipeline.errors import InputError
-from pipeline.gaussians import read_metadata, write_parquet
-from pipeline.select_tokens import SelectTokensParams, run
-from pipeline.zarr_store import create_tokens
+from pipeline.artifacts.gaussians import read_metadata, write_parquet
+from pipeline.artifacts.tokens import create_tokens
+from pipeline.autoencoder.model import Autoencoder, AutoencoderConfig, save_autoencoder
+from pipeline.core.errors import InputError
+from pipeline.stages.select_tokens import SelectTokensParams, run
 
 CODE_DIM, DIM = 16, 24
 PARAMS = SelectTokensParams(n_blocks=2, chunk=1000)
@@ -98,7 +98,7 @@ def test_bad_sampler_and_code_size_are_one_line(inputs: Path, make_gaussians):
 
 
 def test_the_sampler_is_the_top_level_params_key(tmp_path: Path):
-    from pipeline.select_tokens import read_sampler
+    from pipeline.artifacts.selected import read_sampler
 
     (tmp_path / "params.yaml").write_text("sampler: fps\nselect_tokens:\n  n_blocks: 2\n")
     assert read_sampler(tmp_path / "params.yaml") == "fps"

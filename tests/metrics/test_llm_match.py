@@ -9,10 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import tiny_vlm
 from pipeline.metrics import llm_match
 from pipeline.metrics.judge import load_judge
-from pipeline.metrics.score import ScoreParams, run, score
+from pipeline.metrics.score import ScoreParams, score
+from pipeline.stages import make_tiny_vlm as tiny_vlm
+from pipeline.stages.score import run
 
 
 @pytest.mark.parametrize(

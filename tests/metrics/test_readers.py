@@ -7,8 +7,13 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.errors import InputError
-from pipeline.metrics.readers import read_msqa, read_predictions, read_scanqa, read_sqa3d
+from pipeline.core.errors import InputError
+from pipeline.metrics.readers import (
+    msqa_references,
+    read_predictions,
+    scanqa_references,
+    sqa3d_references,
+)
 from pipeline.metrics.score import score
 
 
@@ -52,7 +57,8 @@ def test_record_problems_name_their_line(tmp_path: Path):
 
 def test_a_question_id_missing_from_the_annotations_is_an_error(tmp_path: Path):
     annotations = tmp_path / "scanqa.json"
-    annotations.write_text(json.dumps([{"question_id": "val-0", "answers": ["brown"]}]))
+    record = {"question_id": "val-0", "scene_id": "s", "question": "?", "answers": ["brown"]}
+    annotations.write_text(json.dumps([record]))
     preds = write_jsonl(
         tmp_path / "p.jsonl",
         [
@@ -65,28 +71,39 @@ def test_a_question_id_missing_from_the_annotations_is_an_error(tmp_path: Path):
 
 
 def test_scanqa_and_sqa3d_annotations(fixtures: Path, tmp_path: Path):
-    scanqa = read_scanqa(fixtures / "scanqa_v1.0_val.json")
+    scanqa = scanqa_references(fixtures / "scanqa_v1.0_val.json")
     assert len(scanqa) == 4675
     assert scanqa["val-scene0011-0"].answers == ("dark brown", "brown")
-    sqa = read_sqa3d(fixtures / "sqa3d_v1_balanced_sqa_annotations_test_scannetv2.json")
+    sqa = sqa3d_references(fixtures / "sqa3d_v1_balanced_sqa_annotations_test_scannetv2.json")
     assert len(sqa) == 3519
     assert sqa["220602000002"].answers == ("piano",)
 
     test_split = tmp_path / "test.json"
-    test_split.write_text(json.dumps([{"question_id": "test-scene0000-0", "question": "Where?"}]))
-    with pytest.raises(InputError, match="no answers"):
-        read_scanqa(test_split)
+    test = {"question_id": "test-scene0000-0", "scene_id": "scene0000_00", "question": "Where?"}
+    test_split.write_text(json.dumps([test]))
+    with pytest.raises(InputError, match=r"test\.json\[0\]: no answers to score against"):
+        scanqa_references(test_split)
     questions = tmp_path / "questions.json"
     questions.write_text(json.dumps({"info": {}, "questions": []}))
     with pytest.raises(InputError, match="SQA3D's question file"):
-        read_sqa3d(questions)
+        sqa3d_references(questions)
 
 
 def test_msqa_records_are_keyed_by_index_and_need_a_known_type(tmp_path: Path):
     path = tmp_path / "msqa.json"
-    record = {"index": 7, "question": "How many chairs?", "answers": ["two"], "type": "counting"}
+    record = {
+        "index": 7,
+        "scan_id": "scene0000_00",
+        "situation": "I sit on the bed.",
+        "question": "How many chairs?",
+        "answers": ["two"],
+        "type": "counting",
+    }
     path.write_text(json.dumps([record]))
-    assert read_msqa(path)["7"].type == "counting"
+    assert msqa_references(path)["7"].type == "counting"
     path.write_text(json.dumps([{**record, "type": "weather"}]))
-    with pytest.raises(InputError, match=r"\[record 0\]: type 'weather' is none of"):
-        read_msqa(path)
+    with pytest.raises(InputError, match=r"msqa\.json\[0\]: type 'weather' is none of"):
+        msqa_references(path)
+    path.write_text(json.dumps([record, {**record, "question": "Again?"}]))
+    with pytest.raises(InputError, match=r"msqa\.json\[1\]: question_id 7 again"):
+        msqa_references(path)

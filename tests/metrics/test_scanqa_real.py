@@ -18,7 +18,7 @@ from pycocoevalcap.tokenizer.ptbtokenizer import PTBTokenizer
 
 from pipeline.metrics import captions
 from pipeline.metrics.cleaning import clean_answer, clean_chatscene
-from pipeline.metrics.readers import read_predictions, read_scanqa
+from pipeline.metrics.readers import read_predictions, scanqa_references
 from pipeline.metrics.score import score
 
 PREDICTIONS = "llava3d_7b_scanqa_val_predictions.jsonl"
@@ -29,7 +29,7 @@ def joined(fixtures: Path) -> tuple[list[str], list[tuple[str, ...]]]:
     """(predictions, answers) of the 1,864 usable lines, in file order."""
     captions.meteor()  # start the JVM while the files are read
     preds = read_predictions(fixtures / PREDICTIONS, "text", skip_bad_lines=True)
-    refs = read_scanqa(fixtures / "scanqa_v1.0_val.json")
+    refs = scanqa_references(fixtures / "scanqa_v1.0_val.json")
     return list(preds.by_id.values()), [refs[qid].answers for qid in preds.by_id]
 
 

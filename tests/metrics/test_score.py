@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.errors import InputError
-from pipeline.metrics.score import ScoreParams, run, score
+from pipeline.core.errors import InputError
+from pipeline.metrics.score import ScoreParams, score
+from pipeline.stages.score import run
 
 SQA3D = "sqa3d_v1_balanced_sqa_annotations_test_scannetv2.json"
 # Real test questions (answers: piano, right, no, down, window) with hand-written predictions.

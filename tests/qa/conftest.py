@@ -13,12 +13,13 @@ import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
-from pipeline import tiny_vlm
-from pipeline.autoencoder import Autoencoder, AutoencoderConfig, save_autoencoder
-from pipeline.gaussians import Gaussians, write_parquet
-from pipeline.prompting import TOKENS_PER_BLOCK, SceneInputs
-from pipeline.synth import SynthParams
-from pipeline.synth import run as synth_run
+from pipeline.artifacts.gaussians import GaussianTable, write_parquet
+from pipeline.artifacts.tokens import TOKENS_PER_BLOCK
+from pipeline.autoencoder.model import Autoencoder, AutoencoderConfig, save_autoencoder
+from pipeline.stages import make_tiny_vlm as tiny_vlm
+from pipeline.stages.synth import SynthParams
+from pipeline.stages.synth import run as synth_run
+from pipeline.vlm.prompting import SceneInputs
 
 D = 64  # the tiny VLM's hidden size
 C = 16  # code size of the synthetic Gaussians
@@ -75,7 +76,7 @@ def sharp_tiny_dir(tmp_path_factory: pytest.TempPathFactory, tiny_dir: Path) -> 
 
 
 def write_selected(path: Path, ids: np.ndarray, sampler: str, n_blocks: int) -> Path:
-    """A selected-tokens file as DESIGN.md: gaussian_id, rank, score + sampler/n_blocks/k."""
+    """A selected-tokens file as docs/design.md: gaussian_id, rank, score + sampler/n_blocks/k."""
     table = pa.table(
         {
             "gaussian_id": pa.array(ids, pa.int64()),
@@ -90,14 +91,14 @@ def write_selected(path: Path, ids: np.ndarray, sampler: str, n_blocks: int) -> 
     return path
 
 
-def random_gaussians(n: int, seed: int, code_dim: int = C) -> Gaussians:
+def random_gaussians(n: int, seed: int, code_dim: int = C) -> GaussianTable:
     """`n` Gaussians in a 5 x 5 x 3 m room with random unit codes; code[:, 0] = row / n."""
     rng = np.random.default_rng(seed)
     quats = rng.normal(size=(n, 4))
     codes = rng.normal(size=(n, code_dim))
     codes /= np.linalg.norm(codes, axis=1, keepdims=True)
     codes[:, 0] = np.arange(n) / n
-    return Gaussians(
+    return GaussianTable(
         means=rng.uniform([0, 0, 0], [5, 5, 3], size=(n, 3)),
         quats=quats / np.linalg.norm(quats, axis=1, keepdims=True),
         scales=rng.uniform(0.01, 0.1, size=(n, 3)),

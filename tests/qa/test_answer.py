@@ -10,16 +10,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import answer
-from pipeline.errors import InputError
-from pipeline.prompting import SceneInputs
-from pipeline.qa_readers import read_dataset
+from pipeline.artifacts.qa import read_dataset
+from pipeline.core.errors import InputError
+from pipeline.stages import answer
+from pipeline.vlm.answerer import AnswerParams
+from pipeline.vlm.prompting import SceneInputs
 
 DATASETS = ["scanqa", "sqa3d", "msqa"]
 
 
-def _params(tiny_dir: Path, **overrides) -> answer.AnswerParams:
-    return answer.AnswerParams(model=str(tiny_dir), max_new_tokens=4, batch_size=8, **overrides)
+def _params(tiny_dir: Path, **overrides) -> AnswerParams:
+    return AnswerParams(model=str(tiny_dir), max_new_tokens=4, batch_size=8, **overrides)
 
 
 def _run(params, qa_dir: Path, art, out: Path) -> list[Path]:
@@ -68,7 +69,7 @@ def test_resumes_from_a_part_file(tiny_dir: Path, qa_dir: Path, artifacts, tmp_p
 def test_frames_baseline_answers_from_the_token_store(
     tiny_dir: Path, qa_dir: Path, artifacts, tmp_path: Path, selected_writer
 ):
-    from pipeline.zarr_store import create_tokens
+    from pipeline.artifacts.tokens import create_tokens
 
     art = artifacts
     frames = tmp_path / "selected"

@@ -9,11 +9,12 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from pipeline import ask
-from pipeline.answer import AnswerParams, load_answerer
-from pipeline.errors import InputError
-from pipeline.gaussians import read_parquet
-from pipeline.prompting import TOKENS_PER_BLOCK, VisualSources, read_selected
+from pipeline.artifacts.gaussians import read_parquet
+from pipeline.artifacts.tokens import TOKENS_PER_BLOCK
+from pipeline.core.errors import InputError
+from pipeline.stages import ask
+from pipeline.vlm.answerer import AnswerParams, load_answerer
+from pipeline.vlm.prompting import VisualSources, read_selected
 
 N = 1500  # Gaussians per synthetic scene (conftest); code[:, 0] = row / N
 

@@ -7,7 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import answer, finetune
+from pipeline.stages import answer, finetune
+from pipeline.vlm.answerer import AnswerParams
+from pipeline.vlm.lora import LoraParams
 
 
 def clean(text: str) -> str:
@@ -19,7 +21,7 @@ def clean(text: str) -> str:
 def test_finetune_raises_train_em_to_80_percent(
     sharp_tiny_dir: Path, qa_dir: Path, artifacts, tmp_path: Path
 ):
-    params = answer.AnswerParams(
+    params = AnswerParams(
         model=str(sharp_tiny_dir), datasets=["scanqa"], split="train", max_new_tokens=6
     )
 
@@ -33,7 +35,7 @@ def test_finetune_raises_train_em_to_80_percent(
     print(f"train EM before fine-tuning: {before:.2f}")
     assert before < 0.2
     # 16 train questions; 100 epochs at lr 1e-3 reached 0.88-0.94 train EM for seeds 0-9.
-    lora = finetune.LoraParams(enabled=True, lr=1e-3, epochs=100, batch_size=4)
+    lora = LoraParams(enabled=True, lr=1e-3, epochs=100, batch_size=4)
     finetune.run(lora, params, qa_dir, artifacts.inputs, tmp_path / "lora")
     assert (tmp_path / "lora" / "adapter_model.safetensors").is_file()
     after = train_em(tmp_path / "lora")

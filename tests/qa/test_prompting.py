@@ -8,17 +8,16 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.errors import InputError
-from pipeline.prompting import (
-    TOKENS_PER_BLOCK,
+from pipeline.artifacts.selected import read_selected
+from pipeline.artifacts.tokens import TOKENS_PER_BLOCK, create_tokens
+from pipeline.core.errors import InputError
+from pipeline.vlm.model import VLM
+from pipeline.vlm.prompting import (
     frame_tokens,
     question_embeddings,
-    read_selected,
     split_blocks,
     training_example,
 )
-from pipeline.vlm import VLM
-from pipeline.zarr_store import create_tokens
 
 D = 64  # the tiny VLM's hidden size (conftest)
 

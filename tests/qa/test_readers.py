@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.errors import InputError
-from pipeline.qa_readers import label_text, read_dataset, read_msqa, read_scanqa, read_sqa3d
+from pipeline.artifacts.qa import label_text, read_dataset, read_msqa, read_scanqa, read_sqa3d
+from pipeline.core.errors import InputError
 
 FIXTURES = Path(__file__).parent.parent / "fixtures"
 
@@ -39,7 +39,7 @@ def test_msqa_example_placeholders_become_labels() -> None:
     questions = read_msqa(FIXTURES / "msqa_example_situations.json")
     assert len(questions) == 13
     assert all("-IMG>" not in q.text for q in questions)
-    assert questions[0].situation.startswith("There is a chair made of plastic")
+    assert questions[0].text.startswith("There is a chair made of plastic")
     assert label_text("the <trash_can-3-IMG> by the <door-7-IMG>") == "the trash can by the door"
 
 

@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 from PIL import Image
 
-from pipeline import ablate
-from pipeline.errors import InputError
+from pipeline.core.errors import InputError
+from pipeline.stages import ablate
 
 
 def test_the_grid_is_the_papers_two_ablations():

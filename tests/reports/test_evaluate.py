@@ -10,11 +10,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline import evaluate
-from pipeline.answer import AnswerParams
-from pipeline.errors import InputError
+from pipeline.artifacts.qa import Benchmarks
+from pipeline.core.errors import InputError
 from pipeline.metrics.score import ScoreParams
-from pipeline.tables import RunSettings
+from pipeline.metrics.tables import RunSettings
+from pipeline.stages import evaluate
 
 FILES = {"sqa3d": ["sqa3d_{split}_questions.json", "sqa3d_{split}_annotations.json"]}
 # Real SQA3D test questions (answers piano, right, no, down, window), hand-checked under leo:
@@ -61,7 +61,7 @@ def workspace(fixtures: Path, tmp_path: Path) -> Path:
 def run(root: Path, datasets=("sqa3d",)):
     return evaluate.run(
         ScoreParams(),
-        AnswerParams(datasets=list(datasets), split="test", files=FILES),
+        Benchmarks(tuple(datasets), split="test", files=FILES),
         RunSettings(model="tiny", sampler="entropy", n_blocks=44, lora=False),
         root / "qa",
         root / "answers",

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pipeline import tables
+from pipeline.metrics import tables
 
 
 def test_lookup_follows_dotted_keys_and_skips_non_numbers():
@@ -32,7 +32,7 @@ def _cells(node, prefix=""):
 def test_every_published_number_lands_in_a_printed_column():
     """A typo in paper_results.yaml would silently drop a number; every cell must be shown."""
     paper = tables.paper_results()
-    from pipeline.ablate import COLUMNS as ABLATION
+    from pipeline.stages.ablate import COLUMNS as ABLATION
 
     printed = {
         "table1": {(d, k) for d, k, _ in tables.TABLE1},

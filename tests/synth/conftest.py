@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from pipeline.synth import SynthParams, run
+from pipeline.stages.synth import SynthParams, run
 
 SMALL = dict(n_train_scenes=2, n_val_scenes=1, frames_per_scene=8, color_width=128,
              color_height=96, depth_width=64, depth_height=48, questions_per_scene=40,

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from pipeline.errors import InputError
-from pipeline.synth import SynthParams, run
+from pipeline.core.errors import InputError
+from pipeline.stages.synth import SynthParams, run
 
 
 def _hashes(root: Path) -> dict[str, str]:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import zarr
 
-from pipeline import tiny_vlm
+from pipeline.stages import make_tiny_vlm as tiny_vlm
 
 CORPUS = """\
 What color is the chair next to the table?
@@ -39,7 +39,7 @@ def tiny_dir(tmp_path_factory: pytest.TempPathFactory, corpus: Path) -> Path:
 def write_views(
     path: Path, n_frames: int, seed: int, size: int = 384, rgb_vlm_dtype: str = "uint8"
 ) -> Path:
-    """A views store following DESIGN.md's contract exactly (zarr v3 group)."""
+    """A views store following docs/design.md's contract exactly (zarr v3 group)."""
     rng = np.random.default_rng(seed)
     group = zarr.open_group(path, mode="w", zarr_format=3)
     frame_ids = np.arange(0, 10 * n_frames, 10, dtype=np.int64) + seed

@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import torch
 from torch import nn
 
-from pipeline.vlm import greedy_without_cache
+from pipeline.vlm.model import greedy_without_cache
 
 EOS, PAD, VOCAB = 2, 0, 10
 

@@ -10,11 +10,11 @@ import pytest
 import torch
 import zarr
 
-from pipeline import extract_tokens as stage
-from pipeline import vlm
-from pipeline.errors import InputError
-from pipeline.sharding import Shard
-from pipeline.zarr_store import open_tokens
+from pipeline.artifacts.tokens import open_tokens
+from pipeline.core.distributed import Shard
+from pipeline.core.errors import InputError
+from pipeline.stages import extract_tokens as stage
+from pipeline.vlm.model import VLM
 
 SCENES = ["scene0000_00", "scene0001_00"]
 
@@ -41,7 +41,7 @@ def test_round_trip_matches_the_model(tiny_dir: Path, views_dir: Path, tmp_path:
     out = tmp_path / "tokens"
     written = stage.run(params(tiny_dir), views_dir, out, device="cpu")
     assert [p.name for p in written] == [f"{s}.zarr" for s in SCENES]
-    model = vlm.VLM.load(str(tiny_dir))
+    model = VLM.load(str(tiny_dir))
     for scene, n in zip(SCENES, (5, 3), strict=True):
         store = open_tokens(out / f"{scene}.zarr", dim=64, model=str(tiny_dir))
         assert store.tokens.shape == (n, 729, 64) and store.tokens.dtype == np.float16
@@ -67,7 +67,7 @@ def test_resume_after_a_crash_mid_scene(
     make_views, tiny_dir: Path, views_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ):
     out = tmp_path / "tokens"
-    real = vlm.VLM.image_tokens
+    real = VLM.image_tokens
     calls = {"n": 0}
 
     def crash_on_fourth_batch(self, rgb):
@@ -76,10 +76,10 @@ def test_resume_after_a_crash_mid_scene(
             raise RuntimeError("simulated crash")
         return real(self, rgb)
 
-    monkeypatch.setattr(vlm.VLM, "image_tokens", crash_on_fourth_batch)
+    monkeypatch.setattr(VLM, "image_tokens", crash_on_fourth_batch)
     with pytest.raises(RuntimeError, match="simulated crash"):
         stage.run(params(tiny_dir), views_dir, out, device="cpu")
-    monkeypatch.setattr(vlm.VLM, "image_tokens", real)
+    monkeypatch.setattr(VLM, "image_tokens", real)
     assert sorted(p.name for p in out.iterdir()) == ["scene0000_00.zarr"]
     # A SIGKILL leaves the temporary behind: the next run removes it and redoes the scene.
     leftover = out / ".scene0001_00.zarr.tmp-424242"

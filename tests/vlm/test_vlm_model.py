@@ -10,13 +10,17 @@ import pytest
 import torch
 from PIL import Image
 
-from pipeline import tiny_vlm, vlm
-from pipeline.errors import InputError
+from pipeline.core.errors import InputError
+from pipeline.stages import make_tiny_vlm as tiny_vlm
+from pipeline.vlm import tiny
+from pipeline.vlm.checkpoints import is_local, model_identity
+from pipeline.vlm.configs import known_config, vision_flops
+from pipeline.vlm.model import IMAGE_TOKEN, VLM
 
 
 @pytest.fixture(scope="module")
-def model(tiny_dir: Path) -> vlm.VLM:
-    return vlm.VLM.load(str(tiny_dir), device="cpu")
+def model(tiny_dir: Path) -> VLM:
+    return VLM.load(str(tiny_dir), device="cpu")
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +28,7 @@ def frames() -> np.ndarray:
     return np.random.default_rng(0).integers(0, 256, (3, 384, 384, 3), dtype=np.uint8)
 
 
-def test_normalise_matches_the_processor(tiny_dir: Path, model: vlm.VLM, frames: np.ndarray):
+def test_normalise_matches_the_processor(tiny_dir: Path, model: VLM, frames: np.ndarray):
     from transformers import AutoProcessor
 
     processor = AutoProcessor.from_pretrained(tiny_dir)
@@ -36,7 +40,7 @@ def test_normalise_matches_the_processor(tiny_dir: Path, model: vlm.VLM, frames:
 
 
 def test_tokens_equal_get_image_features_base_tile(
-    tiny_dir: Path, model: vlm.VLM, frames: np.ndarray
+    tiny_dir: Path, model: VLM, frames: np.ndarray
 ):
     from transformers import AutoProcessor
 
@@ -62,19 +66,19 @@ def test_tokens_equal_get_image_features_base_tile(
         assert (wrong[i] - feats[i][:729]).abs().max() > 1e-3
 
 
-def test_batching_does_not_change_tokens(model: vlm.VLM, frames: np.ndarray):
+def test_batching_does_not_change_tokens(model: VLM, frames: np.ndarray):
     batched = model.image_tokens(frames)
     single = torch.cat([model.image_tokens(frames[i : i + 1]) for i in range(len(frames))])
     assert torch.allclose(batched, single, atol=1e-5)
 
 
-def test_generation_with_injected_embeddings_returns_text(model: vlm.VLM, frames: np.ndarray):
+def test_generation_with_injected_embeddings_returns_text(model: VLM, frames: np.ndarray):
     visual = model.image_tokens(frames[:2])
     prompt = model.chat_prompt("What color is the chair?", n_images=2)
     embeds = model.prompt_embeddings(prompt, visual)
     n_ids = len(model.tokenizer(prompt, add_special_tokens=False)["input_ids"])
     assert embeds.shape == (n_ids - 2 + 2 * 729, model.hidden_size)
-    at = prompt.index(vlm.IMAGE_TOKEN)
+    at = prompt.index(IMAGE_TOKEN)
     n_before = len(model.tokenizer(prompt[:at], add_special_tokens=False)["input_ids"])
     assert torch.equal(embeds[n_before : n_before + 729], visual[0])
     assert torch.equal(embeds[n_before + 729 : n_before + 1458], visual[1])
@@ -84,14 +88,14 @@ def test_generation_with_injected_embeddings_returns_text(model: vlm.VLM, frames
         model.prompt_embeddings(prompt, visual[:1])
 
 
-def test_chat_template_is_chatml(model: vlm.VLM):
+def test_chat_template_is_chatml(model: VLM):
     messages = [{"role": "user", "content": [{"type": "image"}, {"type": "text", "text": "\nhi"}]}]
     text = model.tokenizer.apply_chat_template(messages, tokenize=False, add_generation_prompt=True)
     assert text == model.chat_prompt("hi", n_images=1)
 
 
 def test_tiny_model_is_deterministic_and_round_trips(
-    tmp_path: Path, corpus: Path, tiny_dir: Path, model: vlm.VLM
+    tmp_path: Path, corpus: Path, tiny_dir: Path, model: VLM
 ):
     from transformers import AutoModelForImageTextToText, AutoProcessor
 
@@ -102,7 +106,7 @@ def test_tiny_model_is_deterministic_and_round_trips(
     for name in names:
         assert (tiny_dir / name).read_bytes() == (again / name).read_bytes(), name
 
-    built, _ = tiny_vlm.build(tiny_vlm.TinyVLMParams(), tiny_vlm.corpus_texts(corpus))
+    built, _ = tiny.build(tiny.TinyVLMParams(), tiny_vlm.corpus_texts(corpus))
     auto = AutoModelForImageTextToText.from_pretrained(tiny_dir).eval()
     processor = AutoProcessor.from_pretrained(tiny_dir)
     image = Image.fromarray(np.full((300, 400, 3), 90, np.uint8))
@@ -148,16 +152,16 @@ def test_corpus_reads_question_and_answer_text_from_json(tmp_path: Path):
 
 def test_missing_or_foreign_model_dirs_are_one_line_errors(tmp_path: Path):
     with pytest.raises(InputError, match="model directory not found") as err:
-        vlm.VLM.load(str(tmp_path / "nope"))
+        VLM.load(str(tmp_path / "nope"))
     assert "\n" not in str(err.value)
     (tmp_path / "empty").mkdir()
     with pytest.raises(InputError, match="no config.json"):
-        vlm.VLM.load(str(tmp_path / "empty"))
+        VLM.load(str(tmp_path / "empty"))
     bert = tmp_path / "bert"
     bert.mkdir()
     (bert / "config.json").write_text(json.dumps({"model_type": "bert"}))
     with pytest.raises(InputError, match="not a LLaVA-OneVision checkpoint") as err:
-        vlm.VLM.load(str(bert))
+        VLM.load(str(bert))
     assert "\n" not in str(err.value)
 
 
@@ -167,27 +171,27 @@ def test_a_checkpoint_without_weights_is_an_input_error(tiny_dir: Path, tmp_path
     for name in ("config.json", "processor_config.json", "tokenizer.json", "tokenizer_config.json"):
         (broken / name).write_bytes((tiny_dir / name).read_bytes())
     with pytest.raises(InputError, match="cannot load"):
-        vlm.VLM.load(str(broken))
+        VLM.load(str(broken))
 
 
 def test_hub_ids_and_paths():
-    assert not vlm.is_local("llava-hf/llava-onevision-qwen2-7b-ov-hf")
-    assert vlm.is_local("data/models/tiny-llava-ov")
-    assert vlm.is_local("./tiny")
-    assert vlm.model_identity("llava-hf/x", "abc") == "hub:llava-hf/x@abc"
+    assert not is_local("llava-hf/llava-onevision-qwen2-7b-ov-hf")
+    assert is_local("data/models/tiny-llava-ov")
+    assert is_local("./tiny")
+    assert model_identity("llava-hf/x", "abc") == "hub:llava-hf/x@abc"
 
 
 def test_known_configs_have_the_real_geometry():
     for size, dim in (("0.5b", 896), ("7b", 3584)):
-        cfg = vlm.known_config(size)
+        cfg = known_config(size)
         assert cfg.vision_config.image_size // cfg.vision_config.patch_size == 27
         assert cfg.text_config.hidden_size == dim
         assert cfg.vision_feature_layer == -1 and cfg.vision_feature_select_strategy == "full"
-    assert vlm.vision_flops(vlm.known_config("7b")) > vlm.vision_flops(vlm.known_config("0.5b"))
+    assert vision_flops(known_config("7b")) > vision_flops(known_config("0.5b"))
 
 
-def test_bf16_forward_is_close_to_float32(tiny_dir: Path, model: vlm.VLM, frames: np.ndarray):
-    half = vlm.VLM.load(str(tiny_dir), dtype="bfloat16")
+def test_bf16_forward_is_close_to_float32(tiny_dir: Path, model: VLM, frames: np.ndarray):
+    half = VLM.load(str(tiny_dir), dtype="bfloat16")
     assert half.dtype == torch.bfloat16
     ref = model.image_tokens(frames[:1])
     got = half.image_tokens(frames[:1]).float()

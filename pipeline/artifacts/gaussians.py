@@ -1,0 +1,224 @@
+"""3D Gaussians of a scene and their files: `data/gaussians/<scene>.parquet` and `.ply`.
+
+Parquet (docs/design.md): one row per Gaussian, float32 columns `x y z qw qx qy qz sx sy sz
+opacity r g b` and `code` = fixed_size_list<float32>[C]; file metadata `scene_id`,
+`code_dim`, `model` (checkpoint hash) and whatever extra string pairs the writer adds
+(the exporter's resume `fingerprint`). Readers take only the fields they need.
+
+PLY: the standard 3DGS layout for viewers (activations inverted: logit opacity, log
+scales, SH DC colour).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from plyfile import PlyData, PlyElement
+
+from pipeline.core.atomic import atomic_path
+from pipeline.core.errors import InputError
+
+SH_C0 = 0.28209479177387814  # the degree-0 real spherical harmonic, 1 / (2 sqrt(pi))
+
+# Gaussians field -> its Parquet columns, in file order.
+COLUMNS: dict[str, tuple[str, ...]] = {
+    "means": ("x", "y", "z"),
+    "quats": ("qw", "qx", "qy", "qz"),
+    "scales": ("sx", "sy", "sz"),
+    "opacities": ("opacity",),
+    "colors": ("r", "g", "b"),
+    "codes": ("code",),
+}
+
+# Gaussians field -> its shape after N (None: any width, C for the codes).
+SHAPES: dict[str, tuple[int | None, ...]] = {
+    "means": (3,),
+    "quats": (4,),
+    "scales": (3,),
+    "opacities": (),
+    "colors": (3,),
+    "codes": (None,),
+}
+
+# Parquet writer options, fixed so that the same Gaussians give the same bytes. zstd(1) with
+# byte-stream-split takes ~16 % off float32 codes (benchmarks/select_tokens.py); floats gain
+# nothing from dictionaries.
+WRITE_OPTIONS = {
+    "compression": "zstd",
+    "compression_level": 1,
+    "use_dictionary": False,
+    "use_byte_stream_split": True,
+}
+
+
+def _fits(shape: tuple[int, ...], n: int, tail: tuple[int | None, ...]) -> bool:
+    """`shape` is (n, *tail), a None in `tail` matching any width."""
+    if len(shape) != 1 + len(tail) or shape[0] != n:
+        return False
+    return all(t is None or s == t for s, t in zip(shape[1:], tail, strict=True))
+
+
+@dataclasses.dataclass
+class GaussianTable:
+    """N Gaussians as the Parquet file holds them (numpy; the model's tensors are
+    `freesplat.gaussian_head.Gaussians`), activated: world metres, unit wxyz quaternions,
+    linear scales, opacity and colour in 0-1, and a C-dim language code each. Arrays are cast
+    to float32."""
+
+    means: np.ndarray  # [N, 3]
+    quats: np.ndarray  # [N, 4] wxyz
+    scales: np.ndarray  # [N, 3]
+    opacities: np.ndarray  # [N]
+    colors: np.ndarray  # [N, 3]
+    codes: np.ndarray  # [N, C]
+
+    def __post_init__(self) -> None:
+        n = len(self.means)
+        for name, tail in SHAPES.items():
+            value = np.ascontiguousarray(getattr(self, name), dtype=np.float32)
+            if not _fits(value.shape, n, tail):
+                raise ValueError(f"GaussianTable.{name}: shape {value.shape} does not fit N = {n}")
+            setattr(self, name, value)
+
+    def __len__(self) -> int:
+        return len(self.means)
+
+    @property
+    def code_dim(self) -> int:
+        return int(self.codes.shape[1])
+
+
+def _table(gaussians: GaussianTable, metadata: Mapping[str, str]) -> pa.Table:
+    arrays, fields = [], []
+    for name, columns in COLUMNS.items():
+        value = getattr(gaussians, name)
+        if name == "codes":
+            flat = pa.array(value.reshape(-1), type=pa.float32())
+            arrays.append(pa.FixedSizeListArray.from_arrays(flat, gaussians.code_dim))
+            fields.append(pa.field("code", arrays[-1].type, nullable=False))
+            continue
+        for j, column in enumerate(columns):
+            arrays.append(pa.array(value.reshape(len(value), -1)[:, j], type=pa.float32()))
+            fields.append(pa.field(column, pa.float32(), nullable=False))
+    return pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=dict(metadata)))
+
+
+def write_table(path: Path | str, table: pa.Table) -> None:
+    """Write `table` to `path` atomically with the fixed options (same table, same bytes)."""
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, **WRITE_OPTIONS)
+
+
+def write_parquet(
+    path: Path | str,
+    gaussians: GaussianTable,
+    scene_id: str,
+    model_hash: str,
+    extra: Mapping[str, str] | None = None,
+) -> None:
+    """`<scene>.parquet` in the docs/design.md schema, atomically; `extra` adds metadata pairs."""
+    metadata = {
+        **(extra or {}),
+        "scene_id": scene_id,
+        "code_dim": str(gaussians.code_dim),
+        "model": model_hash,
+    }
+    write_table(path, _table(gaussians, metadata))
+
+
+def _schema(path: Path) -> pa.Schema:
+    try:
+        return pq.read_schema(path)
+    except (OSError, pa.ArrowInvalid) as err:
+        raise InputError(path, f"not a readable Parquet file ({err.__class__.__name__})") from err
+
+
+def read_metadata(path: Path | str) -> dict[str, str]:
+    """The key-value file metadata of a Parquet file (Arrow's own schema entry left out)."""
+    raw = _schema(Path(path)).metadata or {}
+    return {k.decode(): v.decode() for k, v in raw.items() if k != b"ARROW:schema"}
+
+
+def read_parquet(path: Path | str, fields: Iterable[str] | None = None) -> dict[str, np.ndarray]:
+    """The `fields` (names of `Gaussians` fields; default all) of a Gaussians file as float32
+    arrays, reading only their columns; `Gaussians(**read_parquet(path))` rebuilds all."""
+    path = Path(path)
+    fields = list(COLUMNS if fields is None else fields)
+    unknown = sorted(set(fields) - set(COLUMNS))
+    if unknown:
+        raise ValueError(f"unknown Gaussians field(s) {unknown}; known: {list(COLUMNS)}")
+    columns = [c for f in fields for c in COLUMNS[f]]
+    missing = [c for c in columns if c not in _schema(path).names]
+    if missing:
+        raise InputError(path, f"not a Gaussians file: no column(s) {', '.join(missing)}")
+    table = pq.read_table(path, columns=columns)
+    return {name: _column_array(path, table, name) for name in fields}
+
+
+def _column_array(path: Path, table: pa.Table, name: str) -> np.ndarray:
+    """One Gaussians field out of `table`, checked for type and nulls."""
+    columns = [table.column(c) for c in COLUMNS[name]]
+    if name == "codes":
+        code = columns[0].combine_chunks()
+        if not pa.types.is_fixed_size_list(code.type) or code.type.value_type != pa.float32():
+            raise InputError(path, f"column code is {code.type}, not fixed_size_list<float32>")
+        if code.null_count:
+            raise InputError(path, f"column code has {code.null_count} null rows")
+        return code.flatten().to_numpy().reshape(len(code), code.type.list_size)
+    for column, column_name in zip(columns, COLUMNS[name], strict=True):
+        if column.type != pa.float32() or column.null_count:
+            raise InputError(path, f"column {column_name} must be float32 without nulls")
+    stacked = np.stack([c.to_numpy() for c in columns], axis=1)
+    return stacked[:, 0] if name == "opacities" else stacked
+
+
+def ply_properties(sh_rest_count: int) -> list[str]:
+    """The 3DGS PLY vertex properties, in the layout of the reference implementation."""
+    return [
+        *("x", "y", "z", "nx", "ny", "nz"),
+        *(f"f_dc_{i}" for i in range(3)),
+        *(f"f_rest_{i}" for i in range(3 * sh_rest_count)),
+        "opacity",
+        *(f"scale_{i}" for i in range(3)),
+        *(f"rot_{i}" for i in range(4)),
+    ]
+
+
+def write_ply(
+    path: Path | str, gaussians: GaussianTable, sh_rest: np.ndarray | None = None
+) -> None:
+    """The standard 3DGS PLY (binary little-endian float32), atomically.
+
+    Stored pre-activation as 3DGS does: f_dc = (rgb - 0.5) / SH_C0, opacity as a logit
+    (clipped to 1e-6..1-1e-6 so that it stays finite), scale_* as logs (scales clipped to
+    1e-12), rot_* = wxyz. `sh_rest` [N, K, 3] (K = 3, 8, 15 for degree 1, 2, 3) fills
+    f_rest_* channel-major (f_rest_{c*K + k}), as 3DGS flattens them; without it there are
+    no f_rest_* properties (degree 0). The normals are zeros.
+    """
+    n = len(gaussians)
+    if sh_rest is None:
+        sh_rest = np.zeros((n, 0, 3), np.float32)
+    if sh_rest.ndim != 3 or sh_rest.shape[0] != n or sh_rest.shape[2] != 3:
+        raise ValueError(f"sh_rest must be [N={n}, K, 3], not {sh_rest.shape}")
+    opacity = np.clip(gaussians.opacities.astype(np.float64), 1e-6, 1 - 1e-6)
+    values = np.concatenate(
+        [
+            gaussians.means,
+            np.zeros((n, 3), np.float32),
+            (gaussians.colors - 0.5) / SH_C0,
+            sh_rest.transpose(0, 2, 1).reshape(n, -1),
+            np.log(opacity / (1 - opacity))[:, None],
+            np.log(np.maximum(gaussians.scales, 1e-12)),
+            gaussians.quats,
+        ],
+        axis=1,
+    ).astype("<f4")
+    names = ply_properties(sh_rest.shape[1])
+    vertices = np.rec.fromarrays(values.T, dtype=[(name, "<f4") for name in names])
+    with atomic_path(path) as tmp:
+        PlyData([PlyElement.describe(vertices, "vertex")], byte_order="<").write(str(tmp))

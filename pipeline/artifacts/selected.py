@@ -1,0 +1,79 @@
+"""The selection `data/selected/<scene>.parquet`: which rows the LLM sees, in which order.
+
+Columns `gaussian_id` int64 (row of `data/gaussians/<scene>.parquet`; for the `frames`
+baseline, frame index x 729 + token index into `data/tokens/<scene>.zarr`), `rank` int32
+(position in the order handed to the LLM; rows are stored in rank order) and `score`
+float32 (the sampler's); file metadata `sampler`, `n_blocks` (= K / 729), `k`, `order`,
+`scene_id` and the resume `fingerprint`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from pipeline.artifacts.tokens import TOKENS_PER_BLOCK
+from pipeline.core.errors import InputError
+from pipeline.core.params import read_yaml
+
+SAMPLERS = ("entropy", "fps", "random", "density", "frames")  # the `sampler` metadata values
+DEFAULT_SAMPLER = "entropy"  # the paper's
+FRAMES = "frames"  # the 2D baseline: ids index the token store, not the Gaussians
+
+
+def selection_table(ids: np.ndarray, scores: np.ndarray, metadata: dict[str, str]) -> pa.Table:
+    """The `selected` table of ranked `ids` with their `scores`: rows in rank order."""
+    schema = pa.schema(
+        [
+            pa.field("gaussian_id", pa.int64(), nullable=False),
+            pa.field("rank", pa.int32(), nullable=False),
+            pa.field("score", pa.float32(), nullable=False),
+        ],
+        metadata=metadata,
+    )
+    columns = [ids, np.arange(len(ids), dtype=np.int32), scores]
+    return pa.Table.from_arrays([pa.array(c) for c in columns], schema=schema)
+
+
+@dataclasses.dataclass(frozen=True)
+class Selected:
+    """`data/selected/<scene>.parquet`: ids in the order handed to the LLM, and metadata."""
+
+    path: Path
+    ids: np.ndarray  # int64 [N]
+    sampler: str
+    n_blocks: int
+
+
+def read_selected(path: Path) -> Selected:
+    """The selected rows of one scene, checked: N = n_blocks x 729 ids, sorted by `rank`."""
+    if not path.is_file():
+        raise InputError(path, "no selected tokens for this scene (run select-tokens first)")
+    try:
+        table = pq.read_table(path, columns=["gaussian_id", "rank"])
+    except (OSError, pa.ArrowInvalid, KeyError) as err:
+        raise InputError(path, f"not a selected-tokens file ({err.__class__.__name__})") from err
+    meta = {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items()}
+    if "sampler" not in meta or "n_blocks" not in meta:
+        raise InputError(path, "selected-tokens metadata lacks 'sampler' or 'n_blocks'")
+    ids = table.column("gaussian_id").to_numpy().astype(np.int64)
+    ranks = table.column("rank").to_numpy()
+    n_blocks = int(meta["n_blocks"])
+    if len(ids) != n_blocks * TOKENS_PER_BLOCK:
+        raise InputError(
+            path, f"{len(ids)} rows, but n_blocks {n_blocks} needs {n_blocks * TOKENS_PER_BLOCK}"
+        )
+    if not np.array_equal(ranks, np.sort(ranks)):
+        raise InputError(path, "rows are not in rank order")
+    return Selected(path, ids, meta["sampler"], n_blocks)
+
+
+def read_sampler(params_file: Path) -> str:
+    """The top-level `sampler` of the params file; entropy (the paper's) if it has none."""
+    if not Path(params_file).exists():
+        return DEFAULT_SAMPLER
+    return str(read_yaml(Path(params_file)).get("sampler", DEFAULT_SAMPLER))

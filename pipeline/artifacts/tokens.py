@@ -1,0 +1,210 @@
+"""The token store `data/tokens/<scene>.zarr` (docs/design.md): codecs, writing, reading.
+
+tokens float16 [F, 729, D] chunked by frame   frame_ids int64 [F]
+attrs: model (hub id or path as given), revision, vision_feature_layer, grid [27, 27],
+       vision_feature_select_strategy, hidden_size, dtype (of the forward pass),
+       scene_id, fingerprint (resume identity), version
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zarr
+
+from pipeline.artifacts.zarr_groups import open_store
+from pipeline.core.errors import InputError
+
+STORE_VERSION = 1
+TOKENS_PER_BLOCK = 729  # one 384x384 tile of LLaVA-OneVision: 27 x 27 tokens, one `<image>`
+CODECS = ("none", "zstd", "blosc-zstd", "blosc-lz4")
+
+
+def compressors(codec: str, level: int) -> Any:
+    """zarr v3 `compressors=` for a codec name: none | zstd | blosc-zstd | blosc-lz4.
+
+    Blosc is zarr's native `BloscCodec`, which infers the 2-byte typesize for the shuffle
+    (numcodecs' Blosc wrapper loses it and shuffles single bytes).
+    """
+    from zarr.codecs import BloscCodec, ZstdCodec
+
+    if codec == "none":
+        return None
+    if codec == "zstd":
+        return ZstdCodec(level=level)
+    if codec in ("blosc-zstd", "blosc-lz4"):
+        return BloscCodec(cname=codec.split("-")[1], clevel=level, shuffle="shuffle")
+    raise ValueError(f"codec must be one of {', '.join(CODECS)}, not {codec!r}")
+
+
+def create_tokens(
+    path: Path,
+    n_frames: int,
+    tokens_per_frame: int,
+    dim: int,
+    frame_ids: np.ndarray,
+    attrs: dict[str, Any],
+    codec: str,
+    level: int,
+) -> zarr.Array:
+    """A new token store group at `path`; returns the empty `tokens` array to fill."""
+    group = zarr.open_group(path, mode="w", zarr_format=3)
+    ids = group.create_array(
+        "frame_ids", shape=frame_ids.shape, dtype="int64", chunks=(max(1, len(frame_ids)),)
+    )
+    ids[...] = frame_ids
+    tokens = group.create_array(
+        "tokens",
+        shape=(n_frames, tokens_per_frame, dim),
+        dtype="float16",
+        chunks=(1, tokens_per_frame, dim),
+        compressors=compressors(codec, level),
+    )
+    group.attrs.update({**attrs, "version": STORE_VERSION})
+    return tokens
+
+
+@dataclasses.dataclass
+class TokenStore:
+    """An opened, checked token store: arrays stay on disk until indexed."""
+
+    path: Path
+    tokens: zarr.Array  # float16 [F, T, D]
+    frame_ids: np.ndarray  # int64 [F]
+    attrs: dict[str, Any]
+
+    @property
+    def dim(self) -> int:
+        return int(self.tokens.shape[2])
+
+    @property
+    def model(self) -> str:
+        return str(self.attrs.get("model"))
+
+
+def open_tokens(path: Path | str, dim: int | None = None, model: str | None = None) -> TokenStore:
+    """Open `<scene>.zarr` read-only; one-line `InputError` on a wrong layout, D or model.
+
+    `dim` / `model` are what the downstream stage expects (its autoencoder's D, the VLM it
+    will feed); each is checked when given.
+    """
+    path = Path(path)
+    group, members = open_store(path, "token store", ("tokens", "frame_ids"))
+    tokens, ids = members["tokens"], members["frame_ids"]
+    if str(tokens.dtype) != "float16" or tokens.ndim != 3:
+        raise InputError(
+            path / "tokens",
+            f"expected float16 [F, T, D], found {tokens.dtype} {list(tokens.shape)}",
+        )
+    if str(ids.dtype) != "int64" or tuple(ids.shape) != (tokens.shape[0],):
+        raise InputError(
+            path / "frame_ids",
+            f"expected int64 [{tokens.shape[0]}], found {ids.dtype} {list(ids.shape)}",
+        )
+    attrs = dict(group.attrs)
+    if dim is not None and tokens.shape[2] != dim:
+        raise InputError(
+            path,
+            f"tokens have D = {tokens.shape[2]} but {dim} is expected "
+            f"(model {attrs.get('model')!r})",
+        )
+    if model is not None and attrs.get("model") != model:
+        raise InputError(path, f"tokens come from model {attrs.get('model')!r}, not {model!r}")
+    return TokenStore(path, tokens, ids[...], attrs)
+
+
+SOURCE_ATTRS = ("model", "revision", "vision_feature_layer")  # must agree across stores
+
+
+def scene_id(store: TokenStore) -> str:
+    """The scene a store belongs to: its folder name without `.zarr`."""
+    return store.path.name.removesuffix(".zarr")
+
+
+def frame_grid(store: TokenStore) -> tuple[int, int]:
+    """The token grid (27, 27) of a store, checked against its T tokens per frame."""
+    grid = store.attrs.get("grid")
+    if not (isinstance(grid, list) and len(grid) == 2 and math.prod(grid) == store.tokens.shape[1]):
+        raise InputError(
+            store.path, f"attribute grid {grid} does not match {store.tokens.shape[1]} tokens"
+        )
+    return int(grid[0]), int(grid[1])
+
+
+def token_source(store: TokenStore) -> dict[str, Any]:
+    """The VLM a store's tokens came from (SOURCE_ATTRS)."""
+    return {key: store.attrs.get(key) for key in SOURCE_ATTRS}
+
+
+def read_frames(store: TokenStore, frames: int | slice) -> np.ndarray:
+    """Tokens of one frame [T, D] or a run of frames [n, T, D], float16, checked finite.
+
+    Non-finite tokens (float16 overflow at extraction) are an error here: they would turn
+    the autoencoder's weights into NaN. Every frame is read in the first epoch, so a bad
+    one stops training early.
+    """
+    try:
+        tokens = np.asarray(store.tokens[frames])
+    except (RuntimeError, ValueError, OSError) as err:  # a truncated or garbled chunk
+        raise InputError(store.path / "tokens", f"frames {frames}: unreadable ({err})") from err
+    if (tokens.view(np.uint16) & 0x7FFF).max() >= 0x7C00:  # exponent all ones: inf or NaN
+        raise InputError(store.path / "tokens", f"frames {frames}: non-finite tokens")
+    return tokens
+
+
+def _open(path: Path) -> TokenStore:
+    """`open_tokens`, with a garbled zarr.json also reported as bad input."""
+    try:
+        store = open_tokens(path)
+    except ValueError as err:
+        raise InputError(path, f"not a readable token store ({err.__class__.__name__})") from err
+    if store.tokens.shape[0] < 1:
+        raise InputError(path / "tokens", "token store holds no frames")
+    frame_grid(store)
+    return store
+
+
+def open_token_stores(
+    tokens_dir: Path, scene_ids: Sequence[str] | None = None, where: Path | None = None
+) -> list[TokenStore]:
+    """Every `<scene>.zarr` under `tokens_dir` (or just `scene_ids`, listed in `where`), sorted.
+
+    All stores must share D and the VLM they came from: one autoencoder serves them all.
+    """
+    tokens_dir = Path(tokens_dir)
+    if not tokens_dir.is_dir():
+        raise InputError(tokens_dir, "token folder not found")
+    if scene_ids is None:
+        paths = sorted(p for p in tokens_dir.glob("*.zarr") if not p.name.startswith("."))
+    else:
+        paths = [tokens_dir / f"{scene}.zarr" for scene in sorted(set(scene_ids))]
+        missing = [p.name for p in paths if not p.is_dir()]
+        if missing:
+            shown = ", ".join(missing[:3]) + (" ..." if len(missing) > 3 else "")
+            raise InputError(
+                where or tokens_dir,
+                f"{len(missing)} listed scene(s) lack a token store in {tokens_dir}: {shown}",
+            )
+    if not paths:
+        raise InputError(tokens_dir, "no token stores (<scene>.zarr)")
+    stores = [_open(p) for p in paths]
+    first = stores[0]
+    for store in stores[1:]:
+        if store.dim != first.dim or frame_grid(store) != frame_grid(first):
+            raise InputError(
+                store.path,
+                f"D={store.dim}, grid {list(frame_grid(store))} but {first.path.name} has "
+                f"D={first.dim}, grid {list(frame_grid(first))}",
+            )
+        if token_source(store) != token_source(first):
+            raise InputError(
+                store.path,
+                f"tokens from {token_source(store)}, but {first.path.name}'s are from "
+                f"{token_source(first)}",
+            )
+    return stores

@@ -1,0 +1,124 @@
+"""The views store `data/views/<scene>.zarr`: the sampled frames of one scene (docs/design.md).
+
+frame_ids int64 [F]   c2w float64 [F,4,4]   K float64 [F,3,3] (intrinsics of `rgb`)
+rgb_vlm uint8 [F,Hv,Wv,3]   rgb uint8 [F,h,w,3]   depth float32 [F,h,w] (optional, metres)
+attrs: scene_id, source_size [W,H], crop [x0,y0,x1,y1] (normalised box of `rgb` in the frame)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+from pipeline.artifacts.zarr_groups import open_store
+from pipeline.core.errors import InputError
+
+
+@dataclasses.dataclass
+class Views:
+    """One scene's sampled frames, as held in memory."""
+
+    scene_id: str
+    frame_ids: np.ndarray
+    c2w: np.ndarray
+    K: np.ndarray
+    rgb_vlm: np.ndarray
+    rgb: np.ndarray
+    source_size: tuple[int, int]
+    crop: tuple[float, float, float, float]
+    depth: np.ndarray | None = None
+
+
+def _expected(f: int, vlm: tuple[int, int], splat: tuple[int, int]) -> dict[str, tuple]:
+    """Array name -> (dtype, shape) for F frames, VLM size (Hv, Wv) and splat size (h, w)."""
+    return {
+        "frame_ids": ("int64", (f,)),
+        "c2w": ("float64", (f, 4, 4)),
+        "K": ("float64", (f, 3, 3)),
+        "rgb_vlm": ("uint8", (f, *vlm, 3)),
+        "rgb": ("uint8", (f, *splat, 3)),
+        "depth": ("float32", (f, *splat)),
+    }
+
+
+def write_views(path: Path, views: Views, attrs: dict) -> None:
+    """Write `views` as a zarr v3 group at `path`, every image array chunked by frame."""
+    group = zarr.open_group(path, mode="w", zarr_format=3)
+    arrays = {
+        "frame_ids": views.frame_ids,
+        "c2w": views.c2w,
+        "K": views.K,
+        "rgb_vlm": views.rgb_vlm,
+        "rgb": views.rgb,
+    }
+    if views.depth is not None:
+        arrays["depth"] = views.depth
+    for name, data in arrays.items():
+        chunks = (1, *data.shape[1:]) if data.ndim > 2 else data.shape
+        array = group.create_array(name, shape=data.shape, dtype=data.dtype, chunks=chunks)
+        array[...] = data
+    group.attrs.update(
+        {
+            "scene_id": views.scene_id,
+            "source_size": list(views.source_size),
+            "crop": list(views.crop),
+            **attrs,
+        }
+    )
+
+
+def open_views(path: Path | str) -> zarr.Group:
+    """Open a views store read-only, checking every array's dtype and shape against the contract."""
+    path = Path(path)
+    group, members = open_store(path, "views store", ("frame_ids", "c2w", "K", "rgb_vlm", "rgb"))
+    for key in ("scene_id", "source_size", "crop"):
+        if key not in group.attrs:
+            raise InputError(path, f"views store lacks the attribute '{key}'")
+    f = members["frame_ids"].shape[0]
+    vlm = tuple(members["rgb_vlm"].shape[1:3])
+    splat = tuple(members["rgb"].shape[1:3])
+    for name, (dtype, shape) in _expected(f, vlm, splat).items():
+        if name not in members:
+            continue
+        array = members[name]
+        if str(array.dtype) != dtype or tuple(array.shape) != shape:
+            raise InputError(
+                path / name,
+                f"expected {dtype} {list(shape)}, found {array.dtype} {list(array.shape)}",
+            )
+    return group
+
+
+def read_views(path: Path | str) -> Views:
+    """Load a whole views store (small: tens of frames at 384^2 and 32^2) into memory."""
+    group = open_views(path)
+    members = dict(group.arrays())
+    return Views(
+        scene_id=str(group.attrs["scene_id"]),
+        frame_ids=members["frame_ids"][...],
+        c2w=members["c2w"][...],
+        K=members["K"][...],
+        rgb_vlm=members["rgb_vlm"][...],
+        rgb=members["rgb"][...],
+        source_size=tuple(group.attrs["source_size"]),
+        crop=tuple(group.attrs["crop"]),
+        depth=members["depth"][...] if "depth" in members else None,
+    )
+
+
+def views_stores(views_dir: Path, only_scene: str | None = None) -> list[Path]:
+    """The views stores to process, sorted by name (hidden temporaries excluded)."""
+    if not views_dir.is_dir():
+        raise InputError(views_dir, "views folder not found")
+    if only_scene is not None:
+        store = views_dir / f"{only_scene}.zarr"
+        if not store.is_dir():
+            raise InputError(store, "views store not found")
+        return [store]
+    stores = sorted(p for p in views_dir.glob("*.zarr") if not p.name.startswith("."))
+    if not stores:
+        raise InputError(views_dir, "no <scene>.zarr views stores")
+    return stores

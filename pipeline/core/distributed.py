@@ -1,0 +1,94 @@
+"""Where this process runs and how it talks to the others under `torchrun`.
+
+Per-scene stages shard scenes by rank (rank r of W takes scenes[r::W]) and never need the
+others, except `answer`, whose ranks wait for each other and let rank 0 merge their parts.
+Training stages (train-ae, train-splat) run DDP inside `process_group`, which also tears
+the group down again. One process (no `torchrun`) is the default and needs none of this.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+from collections.abc import Iterator
+
+import torch
+import torch.distributed as dist
+
+
+@dataclasses.dataclass(frozen=True)
+class Shard:
+    """This process's slice of the scenes: rank r of `world` takes scenes[r::world]."""
+
+    rank: int = 0
+    world: int = 1
+
+    @classmethod
+    def from_env(cls) -> Shard:
+        """RANK / WORLD_SIZE as torchrun sets them; one process by default."""
+        rank, world = int(os.environ.get("RANK", "0")), int(os.environ.get("WORLD_SIZE", "1"))
+        if not 0 <= rank < world:
+            raise ValueError(f"RANK {rank} is outside WORLD_SIZE {world}")
+        return cls(rank, world)
+
+
+def resolve_device(device: str) -> torch.device:
+    """`auto` picks CUDA when present, else CPU; `cuda` without a GPU is an error."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError("--device cuda was asked for but no CUDA device is available")
+    return torch.device(device)
+
+
+def device_for_rank(device: str) -> torch.device:
+    """`--device` resolved; under torchrun each process takes GPU LOCAL_RANK."""
+    resolved = resolve_device(device)
+    if resolved.type == "cuda" and resolved.index is None and "LOCAL_RANK" in os.environ:
+        return torch.device("cuda", int(os.environ["LOCAL_RANK"]))
+    return resolved
+
+
+def is_distributed() -> bool:
+    return dist.is_available() and dist.is_initialized()
+
+
+@contextlib.contextmanager
+def process_group(device: str) -> Iterator[tuple[int, int, torch.device]]:
+    """(rank, world size, device); under torchrun (WORLD_SIZE > 1) a process group around it,
+    NCCL on GPUs and gloo on CPU, destroyed on the way out."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    target = device_for_rank(device)
+    if world == 1:
+        yield 0, 1, target
+        return
+    if target.type == "cuda":
+        torch.cuda.set_device(target)
+    dist.init_process_group("nccl" if target.type == "cuda" else "gloo")
+    try:
+        yield dist.get_rank(), world, target
+    finally:
+        dist.destroy_process_group()
+
+
+def barrier() -> None:
+    """Wait for every rank (nothing to wait for outside a process group)."""
+    if is_distributed():
+        dist.barrier()
+
+
+def sum_over_ranks(values: torch.Tensor) -> torch.Tensor:
+    """Sum a tensor over ranks, in place (itself when not distributed)."""
+    if is_distributed():
+        dist.all_reduce(values)
+    return values
+
+
+def mean_over_ranks(terms: dict[str, float], device: torch.device) -> dict[str, float]:
+    """Average logged scalars over ranks (so every rank sees a non-finite loss anywhere)."""
+    if not is_distributed():
+        return terms
+    values = torch.tensor(list(terms.values()), dtype=torch.float64, device=device)
+    sum_over_ranks(values)
+    return dict(zip(terms, (values / dist.get_world_size()).tolist(), strict=True))

@@ -1,0 +1,120 @@
+"""The paper's results tables in Markdown: our run's row beside the paper's published rows.
+
+Table 1 is ScanQA (val) + SQA3D (test) in the paper's columns (BLEU stays in the metrics
+files), Table 2 is MSR3D's LLM-Match by question type. The
+published rows live in `paper_results.yaml` (package data, with their source); every row
+the paper printed is labelled "(paper)" so it is never mistaken for a number of this run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from importlib import resources
+from typing import Any
+
+import yaml
+
+from pipeline.metrics import llm_match
+
+Column = tuple[str, str, str]  # (dataset, metric key in reports/metrics, header)
+
+TABLE1: tuple[Column, ...] = (
+    ("scanqa", "CIDEr", "ScanQA CIDEr"),
+    ("scanqa", "METEOR", "ScanQA METEOR"),
+    ("scanqa", "ROUGE_L", "ScanQA ROUGE"),
+    ("scanqa", "EM@1", "ScanQA EM@1"),
+    ("scanqa", "EM@1-R", "ScanQA EM@1-R"),
+    ("sqa3d", "EM@1", "SQA3D EM@1"),
+    ("sqa3d", "EM@1-R", "SQA3D EM@1-R"),
+)
+TABLE2: tuple[Column, ...] = tuple(
+    ("msqa", f"LLM-Match.{c}", c) for c in (*llm_match.COLUMNS, "Overall")
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSettings:
+    """What produced the answers, printed in the tables' row label."""
+
+    model: str
+    sampler: str
+    n_blocks: int
+    lora: bool
+
+
+def paper_results() -> dict[str, Any]:
+    """The published rows and their source (`paper_results.yaml`)."""
+    text = resources.files("pipeline.metrics").joinpath("paper_results.yaml").read_text()
+    return yaml.safe_load(text)
+
+
+def lookup(metrics: dict[str, Any], dotted: str) -> float | None:
+    """`metrics["a"]["b"]` for "a.b"; None where a key is missing or the value is not a number."""
+    value: Any = metrics
+    for key in dotted.split("."):
+        if not isinstance(value, dict) or key not in value:
+            return None
+        value = value[key]
+    return float(value) if isinstance(value, int | float) and not isinstance(value, bool) else None
+
+
+def _cell(value: float | None) -> str:
+    return "–" if value is None else f"{value:.1f}"
+
+
+def markdown_table(columns: tuple[Column, ...], rows: list[tuple[str, dict[str, Any]]]) -> str:
+    """Rows of (label, {dataset: metrics}) under `columns`; a missing number prints as '–'."""
+    lines = [
+        "| Method | " + " | ".join(header for _, _, header in columns) + " |",
+        "|---|" + "---:|" * len(columns),
+    ]
+    for label, by_dataset in rows:
+        cells = [_cell(lookup(by_dataset.get(d, {}), key)) for d, key, _ in columns]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def blocks_used_note(requested: int, results: dict[str, dict[str, Any]]) -> str:
+    """The row label's ' (used 20)' when the mean `visual_blocks` differ from `requested`."""
+    used = sorted({round(m.get("visual_blocks", 0), 1) for m in results.values()})
+    return "" if used == [requested] else f" (used {', '.join(f'{u:g}' for u in used)})"
+
+
+def run_label(settings: RunSettings, results: dict[str, dict[str, Any]]) -> str:
+    """This run's row label: the sampler, blocks asked for and used, LoRA, and the model."""
+    blocks = f"{settings.n_blocks} blocks{blocks_used_note(settings.n_blocks, results)}"
+    tuned = "LoRA" if settings.lora else "zero-shot"
+    return f"**this run**: {settings.sampler}, {blocks}, {tuned}, `{settings.model}`"
+
+
+def _paper_rows(table: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
+    return [(f"{row['label']} (paper)", row) for row in table["rows"]]
+
+
+def render(results: dict[str, dict[str, Any]], settings: RunSettings, split: str) -> str:
+    """reports/tables.md: Table 1 and Table 2 with our row first, then the paper's rows."""
+    paper = paper_results()
+    ours = (run_label(settings, results), results)
+    protocols = ", ".join(f"{d} {m['protocol']}" for d, m in results.items())
+    counts = ", ".join(f"{d} n = {m['n']}" for d, m in results.items())
+    parts = [
+        "# Results",
+        "",
+        f"This run answered the `{split}` split ({counts}); scoring protocols: {protocols} "
+        "(README, Scoring). Rows marked (paper) are the published numbers of "
+        f"{paper['source']}, copied for comparison; they were not produced by this run.",
+        "",
+        "## Table 1: ScanQA and SQA3D",
+        "",
+        markdown_table(TABLE1, [ours, *_paper_rows(paper["table1"])]),
+        "",
+        paper["table1"]["note"].strip(),
+        "",
+        "## Table 2: MSR3D (LLM-Match)",
+        "",
+        markdown_table(TABLE2, [ours, *_paper_rows(paper["table2"])]),
+        "",
+        paper["table2"]["note"].strip(),
+        "",
+    ]
+    return "\n".join(parts)

@@ -1,0 +1,154 @@
+"""The `answer` stage: questions + a scene's selected 3D tokens -> `data/answers/<dataset>.jsonl`.
+
+Per question, the scene's selected codes are decoded by the autoencoder (or, for the
+`frames` baseline, its raw 2D tokens are read), spliced into the ChatML prompt block by
+block (`pipeline.vlm.prompting`), and LLaVA-OneVision answers greedily
+(`pipeline.vlm.answerer`).
+
+Resumable: answers are appended to a hidden part file headed by the run's fingerprint, so
+a rerun after a crash skips the questions already answered; the finished file is renamed
+into place and stamped (`.<dataset>.fingerprint`). Under `torchrun`, rank r of W answers the
+scenes sorted(scenes)[r::W]; the ranks wait for each other and rank 0 merges the parts in
+question-file order.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+from pipeline.artifacts.qa import Question, read_dataset
+from pipeline.core.atomic import atomic_path, output_root
+from pipeline.core.distributed import Shard, barrier, process_group
+from pipeline.core.fingerprint import file_sha256, fingerprint, is_done, read_stamp, write_sidecar
+from pipeline.core.progress import StageTimer, track
+from pipeline.vlm.answerer import Answerer, AnswerParams, check_params, load_answerer
+from pipeline.vlm.checkpoints import check_checkpoint, model_identity
+from pipeline.vlm.prompting import SceneInputs
+
+VERSION = 1
+
+
+def _part_path(out: Path, dataset: str, shard: Shard) -> Path:
+    return out / f".{dataset}.jsonl.part-{shard.rank}-of-{shard.world}"
+
+
+def _done_lines(part: Path, expected: str) -> list[str]:
+    """Complete answer lines of a part file written for the same fingerprint (else none)."""
+    if not part.is_file():
+        return []
+    lines = part.read_text(encoding="utf-8").split("\n")
+    if not lines or lines[0] != json.dumps({"fingerprint": expected}):
+        return []
+    done = []
+    for line in lines[1:]:
+        try:
+            json.loads(line)
+        except json.JSONDecodeError:
+            break  # a line torn by a crash, and everything after it
+        done.append(line)
+    return done
+
+
+def _answer_part(
+    answerer: Answerer, dataset: str, questions: list[Question], part: Path, expected: str
+) -> None:
+    """Append this rank's answers to `part`, after the ones a previous run left there."""
+    done = _done_lines(part, expected)
+    answered = {json.loads(line)["question_id"] for line in done}
+    todo = [q for q in questions if q.question_id not in answered]
+    with part.open("w", encoding="utf-8") as fh:
+        fh.write("\n".join([json.dumps({"fingerprint": expected}), *done]) + "\n")
+        fh.flush()
+        lines = answerer.answer(dataset, todo)
+        for line in track(lines, f"answering {dataset}", total=len(todo)):
+            fh.write(json.dumps(line, ensure_ascii=False) + "\n")
+            fh.flush()
+
+
+def _merge(out: Path, dataset: str, questions: list[Question], world: int, expected: str) -> Path:
+    """Join the ranks' parts into `<dataset>.jsonl` in question-file order, atomically."""
+    by_id: dict[str, str] = {}
+    parts = [_part_path(out, dataset, Shard(r, world)) for r in range(world)]
+    for part in parts:
+        for line in _done_lines(part, expected):
+            by_id[json.dumps(json.loads(line)["question_id"])] = line
+    missing = [q.question_id for q in questions if json.dumps(q.question_id) not in by_id]
+    if missing:
+        raise RuntimeError(f"{dataset}: {len(missing)} questions have no answer after all ranks")
+    final = out / f"{dataset}.jsonl"
+    with atomic_path(final) as tmp:
+        tmp.write_text("".join(by_id[json.dumps(q.question_id)] + "\n" for q in questions))
+    write_sidecar(final, expected)
+    for part in parts:
+        part.unlink()
+    return final
+
+
+def _content(path: Path) -> str | None:
+    return file_sha256(path) if path.is_file() else read_stamp(path)
+
+
+def inputs_identity(scenes: list[str], inputs: SceneInputs) -> str:
+    """Content identity of the scenes' selected and Gaussians files (their bytes) and token
+    stores (their stamps; None where absent: a scene that is not a frames baseline)."""
+    return fingerprint(
+        *(
+            _content(Path(folder) / f"{scene}{suffix}")
+            for scene in scenes
+            for folder, suffix in (
+                (inputs.selected, ".parquet"),
+                (inputs.gaussians, ".parquet"),
+                (inputs.tokens, ".zarr"),
+            )
+        )
+    )
+
+
+def run(
+    params: AnswerParams,
+    qa_dir: Path,
+    inputs: SceneInputs,
+    out: Path,
+    device: str = "auto",
+    lora_dir: Path | None = None,
+    shard: Shard | None = None,
+) -> list[Path]:
+    """`<out>/<dataset>.jsonl` for each of `params.datasets`; returns the files rank 0 wrote."""
+    check_params(params)
+    shard = shard or Shard.from_env()
+    out = Path(out)
+    timer = StageTimer(f"answer[{shard.rank}/{shard.world}]", "questions")
+    datasets = {d: read_dataset(d, qa_dir, params.split, params.files) for d in params.datasets}
+    check_checkpoint(params.model, params.revision)
+    identity = fingerprint(
+        VERSION,
+        dataclasses.asdict(params),
+        model_identity(params.model, params.revision),
+        model_identity(str(lora_dir), None) if lora_dir else None,
+        model_identity(str(inputs.ae), None) if Path(inputs.ae).is_dir() else None,
+    )
+    answerer: Answerer | None = None
+    written, count, skipped = [], 0, 0
+    with process_group(device) as (_, _, torch_device), output_root(out):
+        for dataset, questions in datasets.items():
+            scenes = sorted({q.scene_id for q in questions})
+            expected = fingerprint(identity, dataset, inputs_identity(scenes, inputs))
+            if is_done(out / f"{dataset}.jsonl", expected):
+                skipped += 1
+                continue
+            mine = set(scenes[shard.rank :: shard.world])
+            if answerer is None:
+                answerer = load_answerer(params, inputs, torch_device, lora_dir)
+            for scene in sorted(mine):
+                answerer.sources.check(scene)
+            todo = [q for q in questions if q.scene_id in mine]
+            _answer_part(answerer, dataset, todo, _part_path(out, dataset, shard), expected)
+            count += len(todo)
+            barrier()
+            if shard.rank == 0:
+                written.append(_merge(out, dataset, questions, shard.world, expected))
+            barrier()
+    timer.summary(count, f"{len(written)} answer files written, {skipped} up to date -> {out}")
+    return written

@@ -1,0 +1,117 @@
+"""The `encode-targets` stage: every frame of every scene's tokens -> codes on the unit sphere.
+
+`data/targets/<scene>.zarr` holds `codes` float16 [F, 27, 27, C] (chunked by frame) and
+`frame_ids` int64 [F], in the token store's order: the pseudo ground truth of the 3D
+language field. Frames are encoded a batch at a time (memory stays at a few frames);
+each store is written atomically, and a scene whose finished store has the same
+fingerprint (tokens, autoencoder weights, params) is skipped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import torch
+import zarr
+
+from pipeline.artifacts.tokens import (
+    TokenStore,
+    frame_grid,
+    open_token_stores,
+    read_frames,
+    scene_id,
+    token_source,
+)
+from pipeline.autoencoder.model import WEIGHTS, Autoencoder, load_autoencoder
+from pipeline.core.atomic import atomic_path, output_root, prune_stale
+from pipeline.core.distributed import Shard, device_for_rank
+from pipeline.core.errors import InputError
+from pipeline.core.fingerprint import file_sha256, fingerprint, identity, is_done
+from pipeline.core.progress import StageTimer, console, track
+
+STORE_VERSION = 1
+
+
+@dataclasses.dataclass
+class EncodeTargetsParams:
+    """`encode_targets` section of params.yaml."""
+
+    batch_frames: int = 16  # frames encoded per forward pass (16 x 729 tokens)
+
+
+@torch.no_grad()
+def encode_store(model: Autoencoder, store: TokenStore, path: Path, batch_frames: int) -> None:
+    """Write the codes of every frame of `store` as a targets group at `path`."""
+    device = next(model.parameters()).device
+    rows, cols = frame_grid(store)
+    group = zarr.open_group(path, mode="w", zarr_format=3)
+    shape = (store.tokens.shape[0], rows, cols, model.config.code_dim)
+    codes = group.create_array("codes", shape=shape, dtype="float16", chunks=(1, *shape[1:]))
+    for start in range(0, store.tokens.shape[0], batch_frames):
+        stop = min(start + batch_frames, store.tokens.shape[0])
+        tokens = torch.from_numpy(read_frames(store, slice(start, stop))).to(device).float()
+        batch = model.encode(tokens.reshape(-1, store.dim)).half().cpu().numpy()
+        codes[start:stop] = batch.reshape(stop - start, *shape[1:])
+    frame_ids = group.create_array("frame_ids", shape=store.frame_ids.shape, dtype="int64")
+    frame_ids[...] = store.frame_ids
+
+
+def run(
+    params: EncodeTargetsParams,
+    tokens_dir: Path,
+    ae_dir: Path,
+    out: Path,
+    device: str = "auto",
+) -> list[Path]:
+    """Write `<out>/<scene>.zarr` for every token store under `tokens_dir`; returns the written.
+
+    Under `torchrun` rank r of W takes every W-th scene.
+    """
+    if params.batch_frames < 1:
+        raise InputError("params.yaml", "encode_targets.batch_frames must be at least 1")
+    shard = Shard.from_env()
+    timer = StageTimer(f"encode-targets[{shard.rank}/{shard.world}]", "frames")
+    model = load_autoencoder(ae_dir, device_for_rank(device))
+    weights = file_sha256(Path(ae_dir) / WEIGHTS)
+    all_stores = open_token_stores(Path(tokens_dir))
+    stores = all_stores[shard.rank :: shard.world]
+    for store in stores:
+        if store.dim != model.config.in_dim:
+            raise InputError(
+                store.path, f"D={store.dim}, but the autoencoder expects D={model.config.in_dim}"
+            )
+        if model.token_source and token_source(store) != model.token_source:
+            raise InputError(
+                store.path,
+                f"tokens from {token_source(store)}, but the autoencoder was trained on "
+                f"{model.token_source}",
+            )
+    written, frames = [], 0
+    with output_root(out):
+        if shard.rank == 0:  # `out` persists across DVC runs: drop scenes whose tokens are gone
+            for scene in prune_stale(Path(out), {scene_id(s) for s in all_stores}):
+                console.print(f"removed stale targets {scene}.zarr", highlight=False)
+        for store in track(stores, "encoding targets"):
+            target = Path(out) / store.path.name
+            expected = fingerprint(
+                STORE_VERSION, dataclasses.asdict(params), weights, identity(store.path)
+            )
+            if is_done(target, expected):
+                continue
+            with atomic_path(target) as tmp:
+                encode_store(model, store, tmp, params.batch_frames)
+                zarr.open_group(tmp, mode="r+").attrs.update(
+                    {
+                        "fingerprint": expected,
+                        "version": STORE_VERSION,
+                        "autoencoder": weights,
+                        "code_dim": model.config.code_dim,
+                        "grid": list(frame_grid(store)),
+                    }
+                )
+            written.append(target)
+            frames += store.tokens.shape[0]
+    skipped = len(stores) - len(written)
+    timer.summary(frames, f"{len(written)} scenes written, {skipped} already done")
+    return written

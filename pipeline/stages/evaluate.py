@@ -1,0 +1,91 @@
+"""The `evaluate` stage: score every answered dataset, then lay the numbers out as the paper.
+
+For each dataset of the answer stage (the `answer` section's benchmarks),
+`data/answers/<dataset>.jsonl` is scored against the dataset's own annotation file in
+`data/qa` (ScanQA's file, SQA3D's annotation file, MSQA's file) with the `score` params, into
+`reports/metrics/<dataset>.json` (DVC metrics). `reports/tables.md` then shows them in the
+layout of the paper's Table 1 (ScanQA + SQA3D) and Table 2 (MSR3D), beside the paper's
+published rows (`pipeline.metrics.tables`).
+
+Each metrics file also records `visual_blocks`: the mean number of 729-token blocks the LLM
+saw per scene (from `data/selected`), which can be fewer than `n_blocks` asks for on small
+scenes; the ablation tables read it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from pipeline.artifacts.gaussians import read_metadata
+from pipeline.artifacts.qa import Benchmarks
+from pipeline.core.atomic import atomic_path
+from pipeline.core.errors import InputError
+from pipeline.core.progress import StageTimer, console
+from pipeline.metrics import score, tables
+
+
+def visual_blocks(selected_dir: Path, scenes: set[str]) -> float:
+    """Mean `n_blocks` actually selected over `scenes` (the selection files' metadata)."""
+    counts = []
+    for scene in sorted(scenes):
+        path = Path(selected_dir) / f"{scene}.parquet"
+        if not path.is_file():
+            raise InputError(path, f"scene {scene} was answered but has no selected tokens")
+        counts.append(int(read_metadata(path)["n_blocks"]))
+    return sum(counts) / len(counts)
+
+
+def answered_scenes(predictions: Path) -> set[str]:
+    """The scene ids of an answers JSONL (our own format: `scene_id` on every line)."""
+    if not predictions.is_file():
+        raise InputError(predictions, "answers file not found (run the answer stage)")
+    scenes = set()
+    for number, line in enumerate(predictions.read_text().splitlines(), start=1):
+        if line.strip():
+            try:
+                scenes.add(json.loads(line)["scene_id"])
+            except (json.JSONDecodeError, KeyError, TypeError) as err:
+                raise InputError(f"{predictions}:{number}", f"not an answers line ({err})") from err
+    return scenes
+
+
+def run(
+    params: score.ScoreParams,
+    benchmarks: Benchmarks,
+    settings: tables.RunSettings,
+    qa_dir: Path,
+    answers_dir: Path,
+    selected_dir: Path,
+    metrics_out: Path,
+    tables_out: Path,
+    device: str = "auto",
+) -> dict[str, dict[str, Any]]:
+    """Score each of `benchmarks.datasets`; write `metrics_out/<dataset>.json` and `tables_out`."""
+    timer = StageTimer("evaluate", "questions")
+    judge = score.lazy_judge(params, device)
+    results: dict[str, dict[str, Any]] = {}
+    for dataset in benchmarks.datasets:
+        predictions = Path(answers_dir) / f"{dataset}.jsonl"
+        annotations = benchmarks.annotations(dataset, qa_dir)
+        blocks = visual_blocks(selected_dir, answered_scenes(predictions))
+        metrics = score.score(
+            dataset,
+            predictions,
+            annotations,
+            params.protocol,
+            prediction_field=params.prediction_field,
+            judge=judge if dataset == "msqa" else None,
+            judge_name=params.judge,
+        )
+        results[dataset] = metrics | {"visual_blocks": blocks}
+        console.print(f"evaluate: {dataset}: {score.summary(metrics)}", highlight=False)
+    with atomic_path(metrics_out) as tmp:
+        tmp.mkdir()
+        for dataset, metrics in results.items():
+            score.write_metrics(metrics, tmp / f"{dataset}.json")
+    with atomic_path(tables_out) as tmp:
+        tmp.write_text(tables.render(results, settings, benchmarks.split))
+    timer.summary(sum(m["n"] for m in results.values()), extra=f"-> {metrics_out}, {tables_out}")
+    return results

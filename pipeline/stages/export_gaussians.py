@@ -1,0 +1,180 @@
+"""The `export-gaussians` stage: the trained splat model -> `data/gaussians/<scene>.parquet`.
+
+Per scene, every view of `data/views/<scene>.zarr` is the model's context; its fused
+Gaussians go to `<scene>.parquet` (docs/design.md schema; metadata `model` = SHA-256 of the
+checkpoint weights, `fingerprint` = what the scene was built from) and `<scene>.ply` (the
+standard 3DGS layout, SH turned into world space), and a preview PNG of a few views
+(`pipeline.freesplat.previews`) to the previews folder. Colour in the table is the
+view-independent SH DC term, SH_C0 * sh_dc + 0.5 clipped to [0, 1].
+
+Per scene atomic and resumable: a scene whose Parquet (written after its PLY) and preview
+carry the expected fingerprints is skipped. Under `torchrun`, rank r of W takes
+scenes[r::W]; rank 0 removes the files of scenes whose views are gone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pipeline.artifacts.gaussians import SH_C0, GaussianTable, write_parquet, write_ply
+from pipeline.artifacts.views import Views, read_views, views_stores
+from pipeline.core.atomic import output_root, prune_stale
+from pipeline.core.distributed import Shard, device_for_rank
+from pipeline.core.errors import InputError
+from pipeline.core.fingerprint import file_sha256, fingerprint, is_done
+from pipeline.core.progress import StageTimer, console, track
+from pipeline.core.torch_setup import set_torch_threads
+from pipeline.freesplat import gaussian_head
+from pipeline.freesplat.data import context_indices
+from pipeline.freesplat.model import CONFIG, WEIGHTS, FreeSplat, load_model
+from pipeline.freesplat.previews import preview_image, write_preview
+from pipeline.freesplat.render import render, sh_basis
+
+VERSION = 1
+OUTPUT_SUFFIXES = (".parquet", ".ply", ".png")
+
+
+@dataclasses.dataclass
+class ExportGaussiansParams:
+    """The `export_gaussians` section of params.yaml (only the previews are tunable: the
+    model always takes all of a scene's views as context, as the paper does)."""
+
+    preview_views: int = 3  # rows of the preview, uniform over the scene's frames
+    preview_scale: int = 4  # nearest-neighbour upscaling of each panel (32 x 32 -> 128 x 128)
+    threads: int = 0  # torch intra-op threads, 0 = torch's default; the demo runs best on 1
+
+
+def load_splat_model(folder: Path, device: torch.device) -> tuple[FreeSplat, str]:
+    """The trained model in eval mode and the SHA-256 of its weights file."""
+    folder = Path(folder)
+    missing = [name for name in (WEIGHTS, CONFIG) if not (folder / name).is_file()]
+    if missing:
+        raise InputError(folder, f"no trained splat model ({', '.join(missing)} missing)")
+    try:
+        model = load_model(folder, device)
+    except RuntimeError as err:  # load_state_dict: weights that do not fit the config
+        raise InputError(folder / WEIGHTS, "weights do not match config.json") from err
+    return model.eval(), file_sha256(folder / WEIGHTS)
+
+
+def check_views(path: Path, views: Views) -> None:
+    """A views store whose `scene_id` is not its file name is a one-line error: the Gaussians
+    file is named after the store and carries the id in its metadata."""
+    if views.scene_id != path.stem:
+        raise InputError(path, f"scene_id attribute is {views.scene_id!r}, not {path.stem!r}")
+
+
+def view_tensors(views: Views, device: torch.device) -> tuple[torch.Tensor, ...]:
+    """rgb [F, 3, h, w] in [0, 1], K [F, 3, 3] and c2w [F, 4, 4] as float32 on `device`."""
+    rgb = torch.from_numpy(views.rgb).permute(0, 3, 1, 2).float() / 255
+    K, c2w = (torch.from_numpy(a).float() for a in (views.K, views.c2w))
+    return rgb.to(device), K.to(device), c2w.to(device)
+
+
+def world_sh(sh: torch.Tensor, frame: torch.Tensor) -> torch.Tensor:
+    """SH [N, M, 3] in each Gaussian's frame (frame-to-world rotations [N, 3, 3]) -> the same
+    function of the world view direction, as viewers evaluate it.
+
+    Each degree's span is closed under rotation, so fitting on M or more generic directions
+    is exact: c_world = pinv(B(d)) B(R^T d) c_local, in float64.
+    """
+    n, m, _ = sh.shape
+    degree = int(m**0.5) - 1
+    count = 2 * m  # a Fibonacci sphere: well spread, so B(d) is well conditioned
+    z = 1 - (2 * torch.arange(count, dtype=torch.float64) + 1) / count
+    phi = torch.arange(count, dtype=torch.float64) * np.pi * (3 - 5**0.5)
+    r = (1 - z * z).sqrt()
+    dirs = torch.stack([r * phi.cos(), r * phi.sin(), z], dim=-1).to(sh.device)  # [S, 3]
+    local = dirs @ frame.double()  # [N, S, 3]: (R^T d)^T, as render.sh_colors
+    basis_local = sh_basis(local.reshape(-1, 3), degree).reshape(n, count, m)
+    fit = torch.linalg.pinv(sh_basis(dirs, degree))  # [M, S]
+    return (fit @ basis_local @ sh.double()).float()
+
+
+def table_gaussians(g: gaussian_head.Gaussians) -> tuple[GaussianTable, np.ndarray]:
+    """The model's Gaussians as the file contract, and the world-space SH above degree 0
+    [N, M - 1, 3] for the PLY."""
+    colors = (SH_C0 * g.sh[:, 0] + 0.5).clamp(0, 1)
+    arrays = {
+        "means": g.means,
+        "quats": g.quats,
+        "scales": g.scales,
+        "opacities": g.opacities,
+        "colors": colors,
+        "codes": g.codes,
+    }
+    sh_rest = world_sh(g.sh, g.frame)[:, 1:]
+    table = GaussianTable(**{k: v.detach().cpu().numpy() for k, v in arrays.items()})
+    return table, sh_rest.cpu().numpy()
+
+
+def run(
+    params: ExportGaussiansParams,
+    views_dir: Path,
+    splat_dir: Path,
+    out: Path,
+    previews_dir: Path,
+    device: str = "auto",
+    only_scene: str | None = None,
+    shard: Shard | None = None,
+) -> list[Path]:
+    """`<out>/<scene>.parquet` + `.ply` and `<previews_dir>/<scene>.png` for this rank's
+    scenes; returns the Parquet files written."""
+    if params.preview_views < 1 or params.preview_scale < 1:
+        raise InputError("params.yaml", "export_gaussians.preview_* must be at least 1")
+    shard = shard or Shard.from_env()
+    out, previews_dir = Path(out), Path(previews_dir)
+    stores = views_stores(Path(views_dir), only_scene)
+    set_torch_threads(params.threads)
+    torch_device = device_for_rank(device)
+    model, model_hash = load_splat_model(Path(splat_dir), torch_device)
+    timer = StageTimer(f"export-gaussians[{shard.rank}/{shard.world}]", "scenes")
+    mine = stores[shard.rank :: shard.world]
+    written, previews, done, total = [], 0, 0, 0
+    with output_root(out), output_root(previews_dir):
+        if shard.rank == 0 and only_scene is None:
+            keep = {s.stem for s in stores}
+            for scene in sorted(
+                {
+                    *prune_stale(out, keep, OUTPUT_SUFFIXES),
+                    *prune_stale(previews_dir, keep, OUTPUT_SUFFIXES),
+                }
+            ):
+                console.print(f"removed the stale export of {scene}", highlight=False)
+        for path in track(mine, "exporting Gaussians"):
+            scene = path.stem
+            views = read_views(path)
+            check_views(path, views)
+            expected = fingerprint(
+                VERSION, model_hash, views.frame_ids, views.rgb, views.K, views.c2w
+            )
+            expected_preview = fingerprint(expected, dataclasses.asdict(params))
+            target, ply = out / f"{scene}.parquet", out / f"{scene}.ply"
+            preview = previews_dir / f"{scene}.png"
+            table_done = is_done(target, expected) and ply.is_file()
+            if table_done and is_done(preview, expected_preview):
+                done += 1
+                continue
+            rgb, K, c2w = view_tensors(views, torch_device)
+            with torch.no_grad():
+                gaussians, _ = model(rgb, K, c2w)
+                shown = torch.from_numpy(context_indices(len(rgb), params.preview_views, 0))
+                rendered = render(gaussians, c2w[shown], K[shown], tuple(rgb.shape[-2:]))
+            if not table_done:
+                table, sh_rest = table_gaussians(gaussians)
+                write_ply(ply, table, sh_rest)
+                write_parquet(target, table, scene, model_hash, {"fingerprint": expected})
+                written.append(target)
+                total += len(table)
+            image = preview_image(views.rgb[shown.numpy()], rendered, params.preview_scale)
+            write_preview(preview, image, expected_preview)
+            previews += 1
+    timer.summary(
+        len(mine),
+        f"{len(written)} exported ({total} Gaussians), {previews} previews, {done} already done",
+    )
+    return written

@@ -1,0 +1,92 @@
+"""The `make-tiny-vlm` stage: the demo's randomly initialised LLaVA-OneVision, saved offline.
+
+The model and tokenizer are built by `pipeline.vlm.tiny` from the QA text of `--corpus`
+and saved with `save_pretrained`; same seed and corpus give byte-identical files.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from pipeline.core.atomic import atomic_path
+from pipeline.core.errors import InputError
+from pipeline.core.progress import StageTimer
+from pipeline.vlm.checkpoints import save
+from pipeline.vlm.tiny import TinyVLMParams, build
+
+# JSON keys whose strings are question / answer text in ScanQA, SQA3D and MSQA files.
+TEXT_KEYS = {
+    "question",
+    "questions",
+    "situation",
+    "answer",
+    "answers",
+    "text",
+    "caption",
+    "description",
+    "conversations",
+    "value",
+}
+
+
+def corpus_texts(path: Path) -> list[str]:
+    """Question / answer text from a folder (or one file) of JSON, JSONL or plain text."""
+    if not path.exists():
+        raise InputError(path, "tokenizer corpus not found")
+    files = (
+        [path]
+        if path.is_file()
+        else sorted(
+            p for p in path.rglob("*") if p.is_file() and p.suffix in {".json", ".jsonl", ".txt"}
+        )
+    )
+    texts: list[str] = []
+    for file in files:
+        raw = file.read_text(encoding="utf-8")
+        if file.suffix == ".txt":
+            texts.extend(line.strip() for line in raw.splitlines() if line.strip())
+            continue
+        try:
+            docs = (
+                [json.loads(line) for line in raw.splitlines() if line.strip()]
+                if file.suffix == ".jsonl"
+                else [json.loads(raw)]
+            )
+        except json.JSONDecodeError as err:
+            raise InputError(file, f"not valid JSON ({err.msg}, line {err.lineno})") from err
+        for doc in docs:
+            texts.extend(_strings(doc, take=False))
+    if not texts:
+        raise InputError(path, "no question or answer text found for the tokenizer corpus")
+    return texts
+
+
+def _strings(obj: Any, take: bool) -> Iterator[str]:
+    if isinstance(obj, str):
+        if take and obj.strip():
+            yield obj.strip()
+    elif isinstance(obj, list):
+        for item in obj:
+            yield from _strings(item, take)
+    elif isinstance(obj, dict):
+        for key in sorted(obj):
+            yield from _strings(obj[key], take or str(key).lower() in TEXT_KEYS)
+
+
+def run(params: TinyVLMParams, corpus: Path, out: Path) -> Path:
+    """Train the tokenizer on `corpus`, build the model, save both to `out` atomically."""
+    timer = StageTimer("make-tiny-vlm", "parameters")
+    texts = corpus_texts(Path(corpus))
+    model, processor = build(params, texts)
+    with atomic_path(out) as tmp:
+        save(model, processor, tmp)
+    n_params = sum(p.numel() for p in model.parameters())
+    timer.summary(
+        n_params,
+        extra=f"{len(texts)} corpus texts, vocab "
+        f"{model.config.text_config.vocab_size}, D {params.text_hidden} -> {out}",
+    )
+    return Path(out)

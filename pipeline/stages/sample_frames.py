@@ -1,0 +1,177 @@
+"""The `sample-frames` stage: F frames per scene, uniform over the frames with a finite pose.
+
+For each frame it writes the whole frame squash-resized to the VLM's input size (as
+LLaVA-OneVision's processor does) and the splat-model input: resized so that it covers
+the splat size, centre-cropped, with the intrinsics moved along.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import zlib
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from pipeline.artifacts.scannet import SceneIndex, open_scene, read_color, read_depth
+from pipeline.artifacts.views import Views, write_views
+from pipeline.core.atomic import atomic_path, output_root
+from pipeline.core.errors import InputError
+from pipeline.core.fingerprint import fingerprint, is_done
+from pipeline.core.progress import StageTimer, console, track
+
+STORE_VERSION = 1
+
+
+@dataclasses.dataclass
+class SampleFramesParams:
+    """`sample_frames` section of params.yaml."""
+
+    count: int = 100  # frames per scene (the paper: 100 context views)
+    seed: int = 0  # random start of the uniform grid, per scene
+    vlm_size: int = 384  # LLaVA-OneVision's SigLIP input (384 x 384)
+    splat_height: int = 32  # the splat model's input (32 x 32 in the paper)
+    splat_width: int = 32
+
+
+@dataclasses.dataclass(frozen=True)
+class CropGeometry:
+    """Resize a (W, H) frame to (rw, rh), then keep the box (x0, y0) + (w, h)."""
+
+    rw: int
+    rh: int
+    x0: int
+    y0: int
+    w: int
+    h: int
+
+    @classmethod
+    def cover(cls, source: tuple[int, int], w: int, h: int) -> CropGeometry:
+        """The smallest resize of `source` that covers w x h, and its centred w x h box."""
+        sw, sh = source
+        scale = max(w / sw, h / sh)
+        rw, rh = max(w, round(sw * scale)), max(h, round(sh * scale))
+        return cls(rw, rh, (rw - w) // 2, (rh - h) // 2, w, h)
+
+    def intrinsics(self, K: np.ndarray, source: tuple[int, int]) -> np.ndarray:
+        """Pixel intrinsics of the cropped image (continuous pixel coordinates, centres at +0.5)."""
+        sx, sy = self.rw / source[0], self.rh / source[1]
+        out = K.copy()
+        out[0] *= sx
+        out[1] *= sy
+        out[0, 2] -= self.x0
+        out[1, 2] -= self.y0
+        return out
+
+    def normalised_box(self) -> tuple[float, float, float, float]:
+        return (
+            self.x0 / self.rw,
+            self.y0 / self.rh,
+            (self.x0 + self.w) / self.rw,
+            (self.y0 + self.h) / self.rh,
+        )
+
+    def apply(self, img: Image.Image, resample: Image.Resampling) -> Image.Image:
+        resized = img.resize((self.rw, self.rh), resample)
+        return resized.crop((self.x0, self.y0, self.x0 + self.w, self.y0 + self.h))
+
+
+def choose_frames(n_usable: int, count: int, seed: int, scene_id: str) -> np.ndarray:
+    """`count` sorted positions uniform over `n_usable` frames, with a seeded random start."""
+    rng = np.random.default_rng([seed, zlib.crc32(scene_id.encode())])
+    step = n_usable / count
+    start = rng.uniform(0, step)
+    return np.floor(start + step * np.arange(count)).astype(np.int64)
+
+
+def scene_folders(scenes_root: Path, only_scene: str | None) -> list[Path]:
+    """The scene folders to process: every non-hidden sub-folder, or just `only_scene`."""
+    if not scenes_root.is_dir():
+        raise InputError(scenes_root, "scenes root not found")
+    if only_scene is not None:
+        folder = scenes_root / only_scene
+        if not folder.is_dir():
+            raise InputError(folder, "scene folder not found")
+        return [folder]
+    folders = sorted(p for p in scenes_root.iterdir() if p.is_dir() and not p.name.startswith("."))
+    if not folders:
+        raise InputError(scenes_root, "no scene folders")
+    return folders
+
+
+def sample_scene(scene: SceneIndex, params: SampleFramesParams) -> Views:
+    """Decode the chosen frames of `scene` (indexed with `min_frames=params.count`)."""
+    picks = choose_frames(len(scene.frame_ids), params.count, params.seed, scene.scene_id)
+    crop = CropGeometry.cover(scene.color_size, params.splat_width, params.splat_height)
+    vlm_size = (params.vlm_size, params.vlm_size)
+    rgb_vlm, rgb, depth = [], [], []
+    for frame_id in scene.frame_ids[picks]:
+        color = read_color(scene, int(frame_id))
+        rgb_vlm.append(np.asarray(color.resize(vlm_size, Image.Resampling.BICUBIC)))
+        rgb.append(np.asarray(crop.apply(color, Image.Resampling.LANCZOS)))
+        if scene.has_depth:
+            metres = Image.fromarray(read_depth(scene, int(frame_id)))
+            depth.append(np.asarray(crop.apply(metres, Image.Resampling.NEAREST)))
+    K = crop.intrinsics(scene.K_color, scene.color_size)
+    return Views(
+        scene_id=scene.scene_id,
+        frame_ids=scene.frame_ids[picks],
+        c2w=scene.c2w[picks],
+        K=np.repeat(K[None], params.count, axis=0),
+        rgb_vlm=np.stack(rgb_vlm),
+        rgb=np.stack(rgb),
+        source_size=scene.color_size,
+        crop=crop.normalised_box(),
+        depth=np.stack(depth).astype(np.float32) if depth else None,
+    )
+
+
+def scene_fingerprint(scene: SceneIndex, params: SampleFramesParams) -> str:
+    """Identity of a scene's inputs (frame files' sizes, poses, intrinsics) and the params."""
+    sizes = [scene.color_path(int(i)).stat().st_size for i in scene.frame_ids]
+    if scene.has_depth:
+        sizes += [scene.depth_path(int(i)).stat().st_size for i in scene.frame_ids]
+    return fingerprint(
+        STORE_VERSION,
+        dataclasses.asdict(params),
+        scene.scene_id,
+        scene.frame_ids,
+        scene.c2w,
+        scene.K_color,
+        sizes,
+    )
+
+
+def run(
+    params: SampleFramesParams, scenes_root: Path, out: Path, only_scene: str | None = None
+) -> list[Path]:
+    """Write `<out>/<scene>.zarr` for every scene under `scenes_root` (or only `only_scene`)."""
+    if params.count < 1:
+        raise InputError("params.yaml", "sample_frames.count must be at least 1")
+    timer = StageTimer("sample-frames", "scenes")
+    scenes = [
+        open_scene(folder, min_frames=params.count)
+        for folder in scene_folders(Path(scenes_root), only_scene)
+    ]
+    written, skipped = [], 0
+    with output_root(out):
+        for scene in track(scenes, "sampling frames"):
+            if scene.dropped_nonfinite:
+                console.print(
+                    f"{scene.scene_id}: dropped {scene.dropped_nonfinite} frames with a "
+                    "non-finite pose",
+                    highlight=False,
+                )
+            store = Path(out) / f"{scene.scene_id}.zarr"
+            expected = scene_fingerprint(scene, params)
+            if is_done(store, expected):
+                skipped += 1
+                continue
+            views = sample_scene(scene, params)
+            with atomic_path(store) as tmp:
+                write_views(tmp, views, {"fingerprint": expected, "version": STORE_VERSION})
+            written.append(store)
+    frames = len(written) * params.count
+    timer.summary(len(scenes), f"{frames} frames written, {skipped} scenes already done")
+    return written

@@ -1,0 +1,261 @@
+"""The `train-splat` stage: the feed-forward FreeSplat model with a language head.
+
+Each step draws one scene, its context views (uniform over the sequence from a random start)
+and target views (random, with replacement), builds the Gaussians from the context, renders
+the targets and takes an Adam step on MSE + LPIPS + code MSE + (1 - cosine), with a
+one-cycle cosine schedule and gradient clipping. The draw is a function of (seed, step,
+rank), so a run resumed from a checkpoint repeats an uninterrupted one exactly.
+
+Writes `<out>/model.safetensors` + `config.json`; checkpoints (model, Adam state, schedule)
+every `checkpoint_every` steps under `<checkpoints>/`, the last `keep_checkpoints` kept;
+metrics (training loss, PSNR and cosine at start and end, held-in evaluation with depth
+abs-rel where the views have depth) as JSON; per-step curves through dvclive. Under torchrun
+(WORLD_SIZE > 1) it trains with DDP, each rank drawing its own scene; rank 0 writes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.nn.parallel import DistributedDataParallel
+
+import splatcore
+from pipeline import freesplat
+from pipeline.core.atomic import atomic_path
+from pipeline.core.distributed import mean_over_ranks, process_group
+from pipeline.core.errors import InputError
+from pipeline.core.fingerprint import file_sha256, fingerprint
+from pipeline.core.params import from_mapping
+from pipeline.core.progress import StageTimer, console, track
+from pipeline.core.torch_setup import seed_everything, set_torch_threads
+from pipeline.freesplat.checkpoint import latest_state, load_checkpoint, save_checkpoint
+from pipeline.freesplat.config import FreeSplatConfig
+from pipeline.freesplat.data import Batch, Scene, context_indices, load_scenes, sample_batch
+from pipeline.freesplat.losses import LossWeights, SplatLoss
+from pipeline.freesplat.model import FreeSplat, save_model
+from pipeline.freesplat.render import render
+
+
+class NonFiniteLoss(RuntimeError):
+    """Training produced a NaN or infinite loss; the state before that step was saved."""
+
+
+@dataclasses.dataclass
+class TrainSplatParams:
+    """`train_splat` section of params.yaml; the defaults are the paper's."""
+
+    steps: int = 300_001  # released max_steps; the tested SplatTalk checkpoint is ~45k
+    context_views: int = 100
+    target_views: int = 100
+    lr: float = 1e-4
+    pct_start: float = 0.001  # one-cycle warm-up fraction
+    grad_clip: float = 0.01  # max gradient norm, as released
+    lpips_net: str = "vgg"  # FreeSplat's LPIPS; real weights only when in TORCH_HOME
+    loss: LossWeights = dataclasses.field(default_factory=LossWeights)
+    model: FreeSplatConfig = dataclasses.field(default_factory=FreeSplatConfig)
+    checkpoint_every: int = 100
+    keep_checkpoints: int = 3
+    eval_targets: int = 4  # rendered views per scene in the final evaluation
+    threads: int = 0  # torch intra-op threads, 0 = torch's default; the demo runs best on 1
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.loss, dict):
+            self.loss = from_mapping(LossWeights, self.loss, "params.yaml [train_splat.loss]")
+        if isinstance(self.model, dict):
+            where = "params.yaml [train_splat.model]"
+            self.model = from_mapping(FreeSplatConfig, self.model, where)
+
+    def check(self) -> None:
+        problems = [
+            (self.steps >= 1, "steps must be at least 1"),
+            (self.context_views >= 1 and self.target_views >= 1, "views must be at least 1"),
+            (self.pct_start * (self.steps + 1) > 1, "pct_start * (steps + 1) must exceed 1"),
+            (self.checkpoint_every >= 1 and self.keep_checkpoints >= 1, "checkpoints >= 1"),
+            (self.lpips_net in ("alex", "vgg"), "lpips_net must be alex or vgg"),
+            (self.threads >= 0, "threads must be >= 0 (0 = torch's default)"),
+        ]
+        for ok, problem in problems:
+            if not ok:
+                raise InputError("params.yaml", f"train_splat.{problem}")
+
+
+def code_identity() -> list[tuple[str, str]]:
+    """The model's and the rasterizer's source files with their contents' SHA-256: a checkpoint
+    of other code is not resumed (it could also be one of a finished run, so nothing trains)."""
+    roots = [Path(__file__), Path(freesplat.__file__).parent, Path(splatcore.__file__).parent]
+    files = sorted(f for root in roots for f in ([root] if root.is_file() else root.glob("*.py")))
+    return [(f.name, file_sha256(f)) for f in files]
+
+
+def run_fingerprint(params: TrainSplatParams, scenes: list[Scene]) -> str:
+    """What a checkpoint must match to be resumed: params that change training, the data and
+    the code."""
+    values = dataclasses.asdict(params)
+    for name in ("checkpoint_every", "keep_checkpoints", "eval_targets", "threads"):
+        values.pop(name)
+    data = [(s.scene_id, s.rgb.shape[0], s.codes.shape[-1]) for s in scenes]
+    arrays = [a.numpy() for s in scenes for a in (s.rgb, s.codes)]
+    return fingerprint(values, data, code_identity(), arrays)
+
+
+def step_loss(
+    model: torch.nn.Module, loss_fn: SplatLoss, scene: Scene, batch: Batch
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """The loss of one step: Gaussians from the context views, rendered at the targets."""
+    ctx, tgt = torch.from_numpy(batch.context), torch.from_numpy(batch.targets)
+    gaussians, _ = model(scene.rgb[ctx], scene.K[ctx], scene.c2w[ctx])
+    size = tuple(scene.rgb.shape[-2:])
+    out = render(gaussians, scene.c2w[tgt], scene.K[tgt], size)
+    return loss_fn(out.rgb, scene.rgb[tgt].permute(0, 2, 3, 1), out.codes, scene.codes[tgt])
+
+
+@torch.no_grad()
+def evaluate(
+    model: FreeSplat, loss_fn: SplatLoss, scenes: list[Scene], params: TrainSplatParams
+) -> dict[str, float]:
+    """Per scene: fixed context views, `eval_targets` rendered views, and depth abs-rel of the
+    context views against the stored depth (where there is some); means over scenes."""
+    model.eval()
+    sums: dict[str, list[float]] = {"psnr": [], "cosine": [], "abs_rel": []}
+    for scene in scenes:
+        frames = scene.rgb.shape[0]
+        ctx = torch.from_numpy(context_indices(frames, params.context_views, 0))
+        gaussians, depth = model(scene.rgb[ctx], scene.K[ctx], scene.c2w[ctx])
+        if scene.depth is not None:
+            gt = scene.depth[ctx]
+            valid = gt > 0
+            sums["abs_rel"].append(float(((depth - gt).abs() / gt)[valid].mean()))
+        if params.eval_targets:
+            tgt = torch.from_numpy(context_indices(frames, params.eval_targets, frames // 2))
+            out = render(gaussians, scene.c2w[tgt], scene.K[tgt], tuple(scene.rgb.shape[-2:]))
+            _, terms = loss_fn(out.rgb, scene.rgb[tgt].permute(0, 2, 3, 1), out.codes,
+                               scene.codes[tgt])  # fmt: skip
+            sums["psnr"].append(terms["psnr"])
+            sums["cosine"].append(terms["cosine"])
+    model.train()
+    return {k: round(float(np.mean(v)), 4) for k, v in sums.items() if v}
+
+
+def _live(live_dir: Path | None, start: int):
+    """dvclive logger into `live_dir`: fresh at step 0, else resumed at `start` (later rows cut)."""
+    if live_dir is None:
+        return contextlib.nullcontext()
+    from dvclive import Live
+
+    if start:
+        for tsv in (Path(live_dir) / "plots" / "metrics").rglob("*.tsv"):
+            lines = tsv.read_text().splitlines()
+            col = lines[0].split("\t").index("step")
+            kept = [lines[0]] + [r for r in lines[1:] if int(r.split("\t")[col]) < start]
+            tsv.write_text("\n".join(kept) + "\n")
+    live = Live(str(live_dir), save_dvc_exp=False, dvcyaml=None, report=None, resume=start > 0)
+    live.step = start
+    return live
+
+
+def _summary(history: list[dict[str, float]]) -> dict[str, float]:
+    """Means of the first and last tenth of the logged steps: start -> end of training."""
+    n = max(1, len(history) // 10)
+    out = {}
+    for key in ("loss", "psnr", "cosine"):
+        out[f"train_{key}_start"] = round(float(np.mean([h[key] for h in history[:n]])), 4)
+        out[f"train_{key}_end"] = round(float(np.mean([h[key] for h in history[-n:]])), 4)
+    return out
+
+
+def run(
+    params: TrainSplatParams,
+    views_dir: Path,
+    targets_dir: Path,
+    out: Path,
+    checkpoints_dir: Path,
+    metrics_path: Path | None = None,
+    live_dir: Path | None = None,
+    device: str = "auto",
+) -> dict[str, Any]:
+    """Train on every scene under `views_dir` that has targets; returns the metrics."""
+    params.check()
+    set_torch_threads(params.threads)
+    scenes_cpu = load_scenes(Path(views_dir), Path(targets_dir))
+    code_dims = {s.codes.shape[-1] for s in scenes_cpu}
+    if len(code_dims) != 1:
+        raise InputError(targets_dir, f"targets disagree on the code size: {sorted(code_dims)}")
+    cfg = dataclasses.replace(params.model, code_dim=code_dims.pop())
+    run_id = run_fingerprint(params, scenes_cpu)
+    checkpoints_dir = Path(checkpoints_dir)
+    timer = StageTimer("train-splat", "steps")
+    with process_group(device) as (rank, world, target):
+        scenes = [s.to(target) for s in scenes_cpu]
+        seed_everything(params.seed)
+        loss_fn = SplatLoss(params.loss, params.lpips_net).to(target)
+        model = FreeSplat(cfg).to(target)
+        trained = DistributedDataParallel(model) if world > 1 else model
+        optimizer = torch.optim.Adam(model.parameters(), lr=params.lr)
+        scheduler = torch.optim.lr_scheduler.OneCycleLR(
+            optimizer, params.lr, total_steps=params.steps + 1, pct_start=params.pct_start,
+            anneal_strategy="cos",
+        )  # fmt: skip
+        found = latest_state(checkpoints_dir, run_id)
+        start = load_checkpoint(*found, model, optimizer, scheduler) if found else 0
+        if start:
+            console.print(f"train-splat: resuming after step {start} from {found[0]}")
+        depth_only = dataclasses.replace(params, eval_targets=0)
+        abs_rel_start = evaluate(model, loss_fn, scenes, depth_only)
+        history: list[dict[str, float]] = []
+
+        def save(done: int) -> Path:
+            return save_checkpoint(checkpoints_dir, done, model, optimizer, scheduler, run_id,
+                                   params.keep_checkpoints)  # fmt: skip
+
+        with _live(live_dir if rank == 0 else None, start) as live:
+            for step in track(range(start, params.steps), "training the splat model"):
+                batch = sample_batch([s.rgb.shape[0] for s in scenes], params.context_views,
+                                     params.target_views, params.seed, step, rank)  # fmt: skip
+                loss, terms = step_loss(trained, loss_fn, scenes[batch.scene], batch)
+                terms = mean_over_ranks({"loss": float(loss.detach()), **terms}, target)
+                if not np.isfinite(terms["loss"]):
+                    where = save(step) if rank == 0 else checkpoints_dir
+                    raise NonFiniteLoss(
+                        f"train-splat: non-finite loss at step {step} ({terms}); training "
+                        f"stopped, the state before this step is saved in {where}"
+                    )
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(model.parameters(), params.grad_clip)
+                optimizer.step()
+                scheduler.step()
+                history.append(terms)
+                if live is not None:
+                    for name, value in terms.items():
+                        live.log_metric(f"train/{name}", value)
+                    live.log_metric("train/lr", scheduler.get_last_lr()[0])
+                    live.next_step()
+                if rank == 0 and ((step + 1) % params.checkpoint_every == 0 or
+                                  step + 1 == params.steps):  # fmt: skip
+                    save(step + 1)
+        final = evaluate(model, loss_fn, scenes, params)
+        metrics: dict[str, Any] = {
+            "steps": params.steps,
+            "resumed_from": start,
+            **(_summary(history) if history else {}),
+            **{f"eval_{k}": v for k, v in final.items()},
+            **({"eval_abs_rel_start": abs_rel_start["abs_rel"]} if abs_rel_start else {}),
+            "lpips_backbone": "real" if loss_fn.lpips_real else "random (pnet_rand)",
+            "world_size": world,
+        }
+        if rank == 0:
+            with atomic_path(Path(out)) as tmp:
+                save_model(model, tmp)
+            if metrics_path is not None:
+                with atomic_path(Path(metrics_path)) as tmp:
+                    tmp.write_text(json.dumps(metrics, indent=2) + "\n")
+    timer.summary(len(history), f"eval PSNR {final.get('psnr')}, cosine {final.get('cosine')}, "
+                                f"depth abs-rel {final.get('abs_rel')}")  # fmt: skip
+    return metrics

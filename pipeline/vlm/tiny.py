@@ -1,0 +1,119 @@
+"""The demo's tiny LLaVA-OneVision, built in memory: the real 27 x 27 token grid with tiny
+widths, and a byte-level BPE tokenizer trained in code on the demo's QA text, with a
+Qwen-style ChatML template. Same params and texts give the same weights and vocabulary."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from pipeline.core.errors import InputError
+from pipeline.vlm.configs import make_config, make_processor, random_model, save_generation_config
+from pipeline.vlm.model import IMAGE_TOKEN, SYSTEM_PROMPT, VIDEO_TOKEN
+
+# Qwen2's ChatML specials; `<image>` / `<video>` are LLaVA-OneVision's placeholders.
+PAD, IM_START, IM_END = "<|endoftext|>", "<|im_start|>", "<|im_end|>"
+SPECIAL_TOKENS = [PAD, IM_START, IM_END, IMAGE_TOKEN, VIDEO_TOKEN]
+
+# ChatML as Qwen2 writes it; message content may be a string or a list of typed parts
+# (`{"type": "image"}`, `{"type": "text", "text": ...}`) as llava-hf's processors pass.
+CHAT_TEMPLATE = (
+    "{%- for message in messages -%}"
+    "{%- if loop.first and message['role'] != 'system' -%}"
+    "{{ '<|im_start|>system\\n" + SYSTEM_PROMPT + "<|im_end|>\\n' }}"
+    "{%- endif -%}"
+    "{{ '<|im_start|>' + message['role'] + '\\n' }}"
+    "{%- if message['content'] is string -%}{{ message['content'] }}"
+    "{%- else -%}{%- for part in message['content'] -%}"
+    "{%- if part['type'] == 'image' -%}{{ '<image>' }}"
+    "{%- elif part['type'] == 'video' -%}{{ '<video>' }}"
+    "{%- elif part['type'] == 'text' -%}{{ part['text'] }}{%- endif -%}"
+    "{%- endfor -%}{%- endif -%}"
+    "{{ '<|im_end|>\\n' }}"
+    "{%- endfor -%}"
+    "{%- if add_generation_prompt -%}{{ '<|im_start|>assistant\\n' }}{%- endif -%}"
+)
+
+@dataclasses.dataclass
+class TinyVLMParams:
+    """The tiny model's widths (the `make_tiny_vlm` section of params.yaml)."""
+
+    seed: int = 0
+    image_size: int = 384  # SigLIP so400m's input: the views stage writes rgb_vlm at this size
+    patch_size: int = 14  # 384 / 14 = 27 -> 729 tokens, the real grid
+    vision_hidden: int = 32
+    vision_layers: int = 2
+    vision_heads: int = 2
+    vision_intermediate: int = 64
+    text_hidden: int = 64  # D of the token store in the demo
+    text_layers: int = 2
+    text_heads: int = 4
+    text_kv_heads: int = 2
+    text_intermediate: int = 128
+    vocab_size: int = 600  # BPE target; 256 byte symbols + specials + merges
+    max_positions: int = 32768  # 44 x 729 = 32,076 visual tokens plus the question
+
+
+def train_tokenizer(texts: list[str], vocab_size: int) -> Any:
+    """A byte-level BPE `tokenizers.Tokenizer` with the ChatML specials at ids 0..4."""
+    from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
+
+    tokenizer = Tokenizer(models.BPE())
+    tokenizer.pre_tokenizer = pre_tokenizers.ByteLevel(add_prefix_space=False)
+    tokenizer.decoder = decoders.ByteLevel()
+    trainer = trainers.BpeTrainer(
+        vocab_size=vocab_size,
+        min_frequency=1,
+        special_tokens=SPECIAL_TOKENS,
+        initial_alphabet=pre_tokenizers.ByteLevel.alphabet(),
+        show_progress=False,
+    )
+    tokenizer.train_from_iterator([SYSTEM_PROMPT, *texts], trainer)
+    return tokenizer
+
+
+def build(params: TinyVLMParams, texts: list[str]) -> tuple[Any, Any]:
+    """(model, processor) for `params`, trained and initialised in memory."""
+    side = params.image_size // params.patch_size  # a valid-padding conv: 384 // 14 = 27
+    if side != 27:
+        raise InputError(
+            "params.yaml [make_tiny_vlm]",
+            f"image_size // patch_size must be 27 (the 27x27 grid), got "
+            f"{params.image_size} / {params.patch_size}",
+        )
+    bpe = train_tokenizer(texts, params.vocab_size)
+    ids = {tok: bpe.token_to_id(tok) for tok in SPECIAL_TOKENS}
+    vision = {
+        "hidden_size": params.vision_hidden,
+        "intermediate_size": params.vision_intermediate,
+        "num_hidden_layers": params.vision_layers,
+        "num_attention_heads": params.vision_heads,
+        "image_size": params.image_size,
+        "patch_size": params.patch_size,
+    }
+    text = {
+        "hidden_size": params.text_hidden,
+        "intermediate_size": params.text_intermediate,
+        "num_hidden_layers": params.text_layers,
+        "num_attention_heads": params.text_heads,
+        "num_key_value_heads": params.text_kv_heads,
+        "vocab_size": bpe.get_vocab_size(with_added_tokens=True),
+        "max_position_embeddings": params.max_positions,
+        "tie_word_embeddings": False,
+        "bos_token_id": None,
+        "eos_token_id": ids[IM_END],
+        "pad_token_id": ids[PAD],
+    }
+    config = make_config(
+        vision, text, image_token_id=ids[IMAGE_TOKEN], video_token_id=ids[VIDEO_TOKEN]
+    )
+    model = random_model(config, seed=params.seed)
+    save_generation_config(model, eos_token_id=ids[IM_END], pad_token_id=ids[PAD])
+    processor = make_processor(
+        bpe,
+        params.image_size,
+        num_image_tokens=side * side,
+        chat_template=CHAT_TEMPLATE,
+        special={"eos": IM_END, "pad": PAD},
+    )
+    return model, processor

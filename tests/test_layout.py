@@ -1,0 +1,159 @@
+"""The architecture, checked: stages never import stages, and every DAG stage's `dvc.yaml` deps
+cover every project file its module can import (lazy imports included) or read as package
+data, so that `dvc repro` reruns a stage whenever code it runs has changed."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("pipeline", "splatcore")
+STAGES = "pipeline/stages"
+
+
+def module_file(root: Path, name: str) -> Path | None:
+    """The file of module `name` (a module or a package's `__init__.py`) under `root`."""
+    base = root.joinpath(*name.split("."))
+    for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def imported_modules(path: Path, root: Path) -> set[str]:
+    """Project modules `path` imports anywhere in its body (functions included), with the
+    parent packages Python imports on the way."""
+    names: set[str] = set()
+    package = ".".join(path.relative_to(root).with_suffix("").parts[:-1])
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                parts = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join([*parts, node.module] if node.module else parts)
+            else:
+                base = node.module or ""
+            names.add(base)
+            names.update(f"{base}.{alias.name}" for alias in node.names)  # submodules
+    project = {n for n in names if n.split(".")[0] in PACKAGES and module_file(root, n)}
+    return {".".join(n.split(".")[:k]) for n in project for k in range(1, n.count(".") + 2)}
+
+
+def closure(path: Path, root: Path) -> set[Path]:
+    """Every project file importing `path` can load: modules, and the data files beside them."""
+    seen: set[Path] = set()
+    todo = [path]
+    while todo:
+        current = todo.pop()
+        if current in seen:
+            continue
+        seen.add(current)
+        todo.extend(module_file(root, m) for m in imported_modules(current, root))
+    data = {
+        f
+        for module in seen
+        for f in module.parent.iterdir()
+        if f.is_file() and f.suffix not in (".py", ".pyc")
+    }
+    return seen | data
+
+
+def is_inert(path: Path) -> bool:
+    """An `__init__.py` holding at most a docstring runs nothing, so it needs no dep."""
+    if path.name != "__init__.py":
+        return False
+    body = ast.parse(path.read_text()).body
+    return all(isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant) for n in body)
+
+
+def stage_module(cmd: str) -> str:
+    """`splattalk sample-frames --x ...` -> `pipeline/stages/sample_frames.py`."""
+    words = cmd.split()
+    assert words[0] == "splattalk", f"stage command is not a splattalk call: {cmd}"
+    return f"{STAGES}/{words[1].replace('-', '_')}.py"
+
+
+def uncovered(root: Path, stages: dict) -> dict[str, list[str]]:
+    """Per DAG stage, the project files its module can import that its deps do not cover."""
+    problems = {}
+    for name, stage in stages.items():
+        module = root / stage_module(stage["cmd"])
+        assert module.is_file(), f"stage {name}: no module {module}"
+        deps = [root / (d if isinstance(d, str) else next(iter(d))) for d in stage["deps"]]
+        missing = sorted(
+            str(f.relative_to(root))
+            for f in closure(module, root)
+            if not is_inert(f) and not any(f == d or d in f.parents for d in deps)
+        )
+        if missing:
+            problems[name] = missing
+    return problems
+
+
+def stage_imports(root: Path) -> dict[str, list[str]]:
+    """Stage modules that import another stage module (or the CLI), anywhere in their body."""
+    found = {}
+    for module in sorted((root / STAGES).glob("*.py")):
+        bad = sorted(
+            m
+            for m in imported_modules(module, root)
+            if (m.startswith("pipeline.stages.") or m == "pipeline.cli")
+            and module_file(root, m) != module
+        )
+        if bad:
+            found[module.name] = bad
+    return found
+
+
+def dag() -> dict:
+    return yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+
+
+def test_no_stage_module_imports_another():
+    assert stage_imports(ROOT) == {}
+
+
+def test_every_dag_stage_lists_the_code_it_runs():
+    assert uncovered(ROOT, dag()) == {}
+
+
+def test_every_command_is_a_stage_module():
+    from pipeline.cli import app
+
+    commands = {cmd.name.replace("-", "_") for cmd in app.registered_commands}
+    modules = {p.stem for p in (ROOT / STAGES).glob("*.py") if p.stem != "__init__"}
+    assert commands == modules
+
+
+@pytest.mark.parametrize("stage", ["export-gaussians", "answer", "train-splat"])
+def test_a_planted_missing_dep_is_found(stage: str):
+    stages = dag()
+    stages[stage]["deps"] = [d for d in stages[stage]["deps"] if "pipeline/core" not in str(d)]
+    found = uncovered(ROOT, {stage: stages[stage]})
+    assert any(f.startswith("pipeline/core/") for f in found[stage])
+
+
+def test_a_planted_stage_import_is_found(tmp_path: Path):
+    stages = tmp_path / STAGES
+    stages.mkdir(parents=True)
+    for init in (tmp_path / "pipeline" / "__init__.py", stages / "__init__.py"):
+        init.write_text('"""docstring only"""\n')
+    (stages / "one.py").write_text("def run():\n    from pipeline.stages import two\n")
+    (stages / "two.py").write_text("from pipeline.stages.one import run\n")
+    assert stage_imports(tmp_path) == {
+        "one.py": ["pipeline.stages.two"],
+        "two.py": ["pipeline.stages.one"],
+    }
+
+
+def test_lazy_imports_and_package_data_are_in_the_closure():
+    evaluate = closure(ROOT / STAGES / "evaluate.py", ROOT)
+    rel = {str(p.relative_to(ROOT)) for p in evaluate}
+    assert "pipeline/metrics/judge.py" in rel  # imported inside a function (the lazy judge)
+    assert "pipeline/metrics/paper_results.yaml" in rel
+    assert "pipeline/metrics/judge_prompt.txt" in rel
