@@ -18,6 +18,7 @@ stages:
       - ${scenes_root}
       - pipeline/stages/sample_frames.py
       - pipeline/artifacts/scannet.py
+      - pipeline/artifacts/scene_files.py
       - pipeline/artifacts/views.py
       - pipeline/artifacts/zarr_groups.py
       - pipeline/core
@@ -47,6 +48,7 @@ stages:
       - data/views
       - ${extract_tokens.model}
       - pipeline/stages/extract_tokens.py
+      - pipeline/artifacts/scene_files.py
       - pipeline/artifacts/tokens.py
       - pipeline/artifacts/views.py
       - pipeline/artifacts/zarr_groups.py
@@ -140,6 +142,7 @@ stages:
       - data/splat
       - pipeline/stages/export_gaussians.py
       - pipeline/artifacts/gaussians.py
+      - pipeline/artifacts/scene_files.py
       - pipeline/artifacts/views.py
       - pipeline/artifacts/zarr_groups.py
       - pipeline/core
@@ -164,6 +167,7 @@ stages:
       - data/ae/config.json
       - pipeline/stages/select_tokens.py
       - pipeline/artifacts/gaussians.py
+      - pipeline/artifacts/scene_files.py
       - pipeline/artifacts/selected.py
       - pipeline/artifacts/tokens.py
       - pipeline/artifacts/zarr_groups.py

@@ -124,6 +124,9 @@ lora:  # the optional finetune stage; when disabled it writes data/lora/disabled
   epochs: 1
   batch_size: 1
   weight_decay: 0.0
+  warmup_ratio: 0.03  # linear warm-up over this share of the steps (released train.py)
+  schedule: cosine  # then cosine decay to 0 (train.py), or constant
+  max_grad_norm: 1.0  # gradient clipping as HF Trainer; 0 turns it off
   split: train
   seed: 0
 

@@ -61,6 +61,9 @@ def stages_ran(dvc_output: str) -> set[str]:
 @pytest.mark.slow
 def test_dvc_repro_runs_the_dag_then_is_up_to_date(clone: Path):
     sh(["dvc", "repro"], clone)
+    # Same code and params give the same outputs as the committed dvc.lock, and nothing
+    # volatile (a timing, a path) lands in a tracked or cached file.
+    assert sh(["git", "status", "--porcelain"], clone) == ""
     data = clone / "data"
     scenes = sorted(p.name for p in (data / "scenes").iterdir() if p.is_dir())
     assert scenes
@@ -83,6 +86,7 @@ def test_dvc_repro_runs_the_dag_then_is_up_to_date(clone: Path):
     out = sh(["dvc", "repro"], clone)
     seconds = time.perf_counter() - start
     assert "up to date" in out, out
+    assert sh(["git", "status", "--porcelain"], clone) == ""
     print(f"cached dvc repro: {seconds:.2f} s")
 
 

@@ -108,17 +108,3 @@ def read_views(path: Path | str) -> Views:
         depth=members["depth"][...] if "depth" in members else None,
     )
 
-
-def views_stores(views_dir: Path, only_scene: str | None = None) -> list[Path]:
-    """The views stores to process, sorted by name (hidden temporaries excluded)."""
-    if not views_dir.is_dir():
-        raise InputError(views_dir, "views folder not found")
-    if only_scene is not None:
-        store = views_dir / f"{only_scene}.zarr"
-        if not store.is_dir():
-            raise InputError(store, "views store not found")
-        return [store]
-    stores = sorted(p for p in views_dir.glob("*.zarr") if not p.name.startswith("."))
-    if not stores:
-        raise InputError(views_dir, "no <scene>.zarr views stores")
-    return stores

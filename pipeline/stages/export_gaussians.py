@@ -21,7 +21,8 @@ import numpy as np
 import torch
 
 from pipeline.artifacts.gaussians import SH_C0, GaussianTable, write_parquet, write_ply
-from pipeline.artifacts.views import Views, read_views, views_stores
+from pipeline.artifacts.scene_files import scene_paths
+from pipeline.artifacts.views import Views, read_views
 from pipeline.core.atomic import output_root, prune_stale
 from pipeline.core.distributed import Shard, device_for_rank
 from pipeline.core.errors import InputError
@@ -128,7 +129,7 @@ def run(
         raise InputError("params.yaml", "export_gaussians.preview_* must be at least 1")
     shard = shard or Shard.from_env()
     out, previews_dir = Path(out), Path(previews_dir)
-    stores = views_stores(Path(views_dir), only_scene)
+    stores = list(scene_paths(views_dir, ".zarr", "views store", only_scene).values())
     set_torch_threads(params.threads)
     torch_device = device_for_rank(device)
     model, model_hash = load_splat_model(Path(splat_dir), torch_device)

@@ -19,8 +19,9 @@ import numpy as np
 import torch
 import zarr
 
+from pipeline.artifacts.scene_files import scene_paths
 from pipeline.artifacts.tokens import CODECS, STORE_VERSION, create_tokens
-from pipeline.artifacts.views import open_views, views_stores
+from pipeline.artifacts.views import open_views
 from pipeline.core.atomic import atomic_path, output_root, prune_stale
 from pipeline.core.distributed import Shard, device_for_rank
 from pipeline.core.errors import InputError
@@ -104,7 +105,7 @@ def run(
         raise InputError("params.yaml [extract_tokens]", "batch_size must be at least 1")
     shard = shard or Shard.from_env()
     views_dir, out = Path(views_dir), Path(out)
-    stores = views_stores(views_dir, only_scene)
+    stores = list(scene_paths(views_dir, ".zarr", "views store", only_scene).values())
     mine = stores[shard.rank :: shard.world]
     check_checkpoint(params.model, params.revision)
     torch_device = device_for_rank(device)

@@ -15,6 +15,7 @@ import numpy as np
 from PIL import Image
 
 from pipeline.artifacts.scannet import SceneIndex, open_scene, read_color, read_depth
+from pipeline.artifacts.scene_files import scene_paths
 from pipeline.artifacts.views import Views, write_views
 from pipeline.core.atomic import atomic_path, output_root
 from pipeline.core.errors import InputError
@@ -85,21 +86,6 @@ def choose_frames(n_usable: int, count: int, seed: int, scene_id: str) -> np.nda
     return np.floor(start + step * np.arange(count)).astype(np.int64)
 
 
-def scene_folders(scenes_root: Path, only_scene: str | None) -> list[Path]:
-    """The scene folders to process: every non-hidden sub-folder, or just `only_scene`."""
-    if not scenes_root.is_dir():
-        raise InputError(scenes_root, "scenes root not found")
-    if only_scene is not None:
-        folder = scenes_root / only_scene
-        if not folder.is_dir():
-            raise InputError(folder, "scene folder not found")
-        return [folder]
-    folders = sorted(p for p in scenes_root.iterdir() if p.is_dir() and not p.name.startswith("."))
-    if not folders:
-        raise InputError(scenes_root, "no scene folders")
-    return folders
-
-
 def sample_scene(scene: SceneIndex, params: SampleFramesParams) -> Views:
     """Decode the chosen frames of `scene` (indexed with `min_frames=params.count`)."""
     picks = choose_frames(len(scene.frame_ids), params.count, params.seed, scene.scene_id)
@@ -152,7 +138,7 @@ def run(
     timer = StageTimer("sample-frames", "scenes")
     scenes = [
         open_scene(folder, min_frames=params.count)
-        for folder in scene_folders(Path(scenes_root), only_scene)
+        for folder in scene_paths(scenes_root, "", "scene folder", only_scene).values()
     ]
     written, skipped = [], 0
     with output_root(out):

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from pipeline.artifacts.gaussians import read_metadata, read_parquet, write_table
+from pipeline.artifacts.scene_files import scene_paths
 from pipeline.artifacts.selected import FRAMES, SAMPLERS, selection_table
 from pipeline.artifacts.tokens import TOKENS_PER_BLOCK, open_tokens
 from pipeline.autoencoder.model import WEIGHTS, load_autoencoder
@@ -58,21 +59,6 @@ def check(params: SelectTokensParams, sampler: str) -> None:
     for name in ("n_blocks", "chunk", "fps_height", "neighbours"):
         if getattr(params, name) < 1:
             raise InputError("params.yaml", f"select_tokens.{name} must be at least 1")
-
-
-def scene_inputs(folder: Path, suffix: str, only_scene: str | None) -> dict[str, Path]:
-    """scene id -> its `<scene><suffix>` under `folder` (hidden temporaries left out)."""
-    if not folder.is_dir():
-        raise InputError(folder, "input folder not found")
-    if only_scene is not None:
-        path = folder / f"{only_scene}{suffix}"
-        if not path.exists():
-            raise InputError(path, "scene input not found")
-        return {only_scene: path}
-    paths = sorted(p for p in folder.glob(f"*{suffix}") if not p.name.startswith("."))
-    if not paths:
-        raise InputError(folder, f"no <scene>{suffix} inputs")
-    return {p.name.removesuffix(suffix): p for p in paths}
 
 
 def input_identity(path: Path, code_dim: int | None) -> str:
@@ -140,9 +126,9 @@ def run(
     check(params, sampler)
     timer = StageTimer("select-tokens", "scenes")
     if sampler == FRAMES:
-        inputs = scene_inputs(Path(tokens_dir), ".zarr", only_scene)
+        inputs = scene_paths(tokens_dir, ".zarr", "token store", only_scene)
     else:
-        inputs = scene_inputs(Path(gaussians_dir), ".parquet", only_scene)
+        inputs = scene_paths(gaussians_dir, ".parquet", "Gaussians file", only_scene)
     decode, weights, code_dim = None, None, None
     if sampler == "entropy":
         torch_device = resolve_device(device)

@@ -157,7 +157,7 @@ def test_bad_views_are_one_line_errors(
 
 
 def test_missing_inputs_are_one_line_errors(tiny_dir: Path, views_dir: Path, tmp_path: Path):
-    with pytest.raises(InputError, match="views folder not found"):
+    with pytest.raises(InputError, match="folder of views stores not found"):
         stage.run(params(tiny_dir), tmp_path / "nope", tmp_path / "t", device="cpu")
     with pytest.raises(InputError, match="model directory not found"):
         stage.run(params(tmp_path / "no-model"), views_dir, tmp_path / "t", device="cpu")
