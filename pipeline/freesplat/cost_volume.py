@@ -1,4 +1,4 @@
-"""Plane-sweep cost volume at 1/4 resolution (SimpleRecon's averaged feature volume, §3.2)."""
+"""Plane-sweep cost volume at 1/4 resolution (SimpleRecon's averaged feature volume)."""
 
 from __future__ import annotations
 

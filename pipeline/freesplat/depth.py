@@ -1,4 +1,4 @@
-"""Depth network: a cost-volume encoder with image features, then a U-Net decoder (§3.3).
+"""Depth network: a cost-volume encoder with image features, then a U-Net decoder.
 
 Output per pixel at full resolution: depth (expected log-depth over log-spaced candidates,
 exponentiated), confidence (the peak candidate probability) and a density logit + latent.

@@ -14,7 +14,7 @@ class ImageEncoder(nn.Module):
     """Multi-scale features at strides 2..32 and a 7x7 conv of the RGB at full resolution.
 
     RGB in [0, 1] goes straight into the backbone with no ImageNet normalisation, as the
-    released code does. The skip is added to the Gaussian latent (§3.1).
+    released code does. The skip is added to the Gaussian latent.
     """
 
     def __init__(self, cfg: FreeSplatConfig):

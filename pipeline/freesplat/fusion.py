@@ -1,4 +1,4 @@
-"""Per-pixel Gaussian triplets and Pixel-wise Triplet Fusion (PTF, §3.4-3.5).
+"""Per-pixel Gaussian triplets and Pixel-wise Triplet Fusion (PTF; docs/freesplat.md).
 
 A triplet is (centre, weights, latent). Views are fused in context order: the Gaussians so
 far are z-buffered into the new view; where the front-most one agrees with the new view's

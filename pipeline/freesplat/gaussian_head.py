@@ -1,4 +1,4 @@
-"""Gaussian head: fused latents -> opacity, scale, rotation, SH colour and language code (§3.6).
+"""Gaussian head: fused latents -> opacity, scale, rotation, SH colour and language code.
 
 One ReLU -> Linear layer, as released; the language code is C more outputs of it with no
 activation. Rotation and SH are predicted in the frame of the view that created the

@@ -1,4 +1,4 @@
-"""Training loss: MSE(RGB) + w LPIPS + MSE(codes) + (1 - cosine) per pixel (§3.7), and metrics."""
+"""Training loss: MSE(RGB) + w LPIPS + MSE(codes) + (1 - cosine) per pixel, and metrics."""
 
 from __future__ import annotations
 
