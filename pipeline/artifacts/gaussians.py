@@ -3,7 +3,8 @@
 Parquet (docs/design.md): one row per Gaussian, float32 columns `x y z qw qx qy qz sx sy sz
 opacity r g b` and `code` = fixed_size_list<float32>[C]; file metadata `scene_id`,
 `code_dim`, `model` (checkpoint hash) and whatever extra string pairs the writer adds
-(the exporter's resume `fingerprint`). Readers take only the fields they need.
+(the exporter's resume `fingerprint`), and the row count and column hashes every reader
+checks (`artifacts.tables`). Readers take only the fields they need.
 
 PLY: the standard 3DGS layout for viewers (activations inverted: logit opacity, log
 scales, SH DC colour).
@@ -17,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 from plyfile import PlyData, PlyElement
 
-from pipeline.core.atomic import atomic_path
+from pipeline.artifacts.tables import metadata_of, read_schema, read_verified, write_table
 from pipeline.core.errors import InputError
+from pipeline.core.fingerprint import ply_comment
 
 SH_C0 = 0.28209479177387814  # the degree-0 real spherical harmonic, 1 / (2 sqrt(pi))
 
@@ -43,16 +44,6 @@ SHAPES: dict[str, tuple[int | None, ...]] = {
     "opacities": (),
     "colors": (3,),
     "codes": (None,),
-}
-
-# Parquet writer options, fixed so that the same Gaussians give the same bytes. zstd(1) with
-# byte-stream-split takes ~16 % off float32 codes (benchmarks/select_tokens.py); floats gain
-# nothing from dictionaries.
-WRITE_OPTIONS = {
-    "compression": "zstd",
-    "compression_level": 1,
-    "use_dictionary": False,
-    "use_byte_stream_split": True,
 }
 
 
@@ -108,12 +99,6 @@ def _table(gaussians: GaussianTable, metadata: Mapping[str, str]) -> pa.Table:
     return pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=dict(metadata)))
 
 
-def write_table(path: Path | str, table: pa.Table) -> None:
-    """Write `table` to `path` atomically with the fixed options (same table, same bytes)."""
-    with atomic_path(path) as tmp:
-        pq.write_table(table, tmp, **WRITE_OPTIONS)
-
-
 def write_parquet(
     path: Path | str,
     gaussians: GaussianTable,
@@ -121,7 +106,8 @@ def write_parquet(
     model_hash: str,
     extra: Mapping[str, str] | None = None,
 ) -> None:
-    """`<scene>.parquet` in the docs/design.md schema, atomically; `extra` adds metadata pairs."""
+    """`<scene>.parquet` in the docs/design.md schema at `path` (the caller makes it atomic);
+    `extra` adds metadata pairs."""
     metadata = {
         **(extra or {}),
         "scene_id": scene_id,
@@ -131,32 +117,22 @@ def write_parquet(
     write_table(path, _table(gaussians, metadata))
 
 
-def _schema(path: Path) -> pa.Schema:
-    try:
-        return pq.read_schema(path)
-    except (OSError, pa.ArrowInvalid) as err:
-        raise InputError(path, f"not a readable Parquet file ({err.__class__.__name__})") from err
-
-
 def read_metadata(path: Path | str) -> dict[str, str]:
     """The key-value file metadata of a Parquet file (Arrow's own schema entry left out)."""
-    raw = _schema(Path(path)).metadata or {}
-    return {k.decode(): v.decode() for k, v in raw.items() if k != b"ARROW:schema"}
+    return metadata_of(read_schema(Path(path), "Parquet file"))
 
 
 def read_parquet(path: Path | str, fields: Iterable[str] | None = None) -> dict[str, np.ndarray]:
     """The `fields` (names of `Gaussians` fields; default all) of a Gaussians file as float32
-    arrays, reading only their columns; `Gaussians(**read_parquet(path))` rebuilds all."""
+    arrays, reading only their columns, each checked against its content hash;
+    `Gaussians(**read_parquet(path))` rebuilds all."""
     path = Path(path)
     fields = list(COLUMNS if fields is None else fields)
     unknown = sorted(set(fields) - set(COLUMNS))
     if unknown:
         raise ValueError(f"unknown Gaussians field(s) {unknown}; known: {list(COLUMNS)}")
     columns = [c for f in fields for c in COLUMNS[f]]
-    missing = [c for c in columns if c not in _schema(path).names]
-    if missing:
-        raise InputError(path, f"not a Gaussians file: no column(s) {', '.join(missing)}")
-    table = pq.read_table(path, columns=columns)
+    table = read_verified(path, columns, "Gaussians file")
     return {name: _column_array(path, table, name) for name in fields}
 
 
@@ -190,9 +166,13 @@ def ply_properties(sh_rest_count: int) -> list[str]:
 
 
 def write_ply(
-    path: Path | str, gaussians: GaussianTable, sh_rest: np.ndarray | None = None
+    path: Path | str,
+    gaussians: GaussianTable,
+    sh_rest: np.ndarray | None = None,
+    stamp: str | None = None,
 ) -> None:
-    """The standard 3DGS PLY (binary little-endian float32), atomically.
+    """The standard 3DGS PLY (binary little-endian float32) at `path` (the caller makes it
+    atomic), with `stamp` as a header comment (`core.fingerprint.read_stamp` reads it).
 
     Stored pre-activation as 3DGS does: f_dc = (rgb - 0.5) / SH_C0, opacity as a logit
     (clipped to 1e-6..1-1e-6 so that it stays finite), scale_* as logs (scales clipped to
@@ -220,5 +200,6 @@ def write_ply(
     ).astype("<f4")
     names = ply_properties(sh_rest.shape[1])
     vertices = np.rec.fromarrays(values.T, dtype=[(name, "<f4") for name in names])
-    with atomic_path(path) as tmp:
-        PlyData([PlyElement.describe(vertices, "vertex")], byte_order="<").write(str(tmp))
+    comments = [ply_comment(stamp)] if stamp else []
+    element = PlyElement.describe(vertices, "vertex")
+    PlyData([element], byte_order="<", comments=comments).write(str(path))

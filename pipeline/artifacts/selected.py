@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
+from pipeline.artifacts.tables import metadata_of, read_verified
 from pipeline.artifacts.tokens import TOKENS_PER_BLOCK
 from pipeline.core.errors import InputError
 from pipeline.core.params import read_yaml
@@ -50,14 +50,12 @@ class Selected:
 
 
 def read_selected(path: Path) -> Selected:
-    """The selected rows of one scene, checked: N = n_blocks x 729 ids, sorted by `rank`."""
+    """The selected rows of one scene, checked: N = n_blocks x 729 ids, sorted by `rank`, the
+    columns matching their content hashes."""
     if not path.is_file():
         raise InputError(path, "no selected tokens for this scene (run select-tokens first)")
-    try:
-        table = pq.read_table(path, columns=["gaussian_id", "rank"])
-    except (OSError, pa.ArrowInvalid, KeyError) as err:
-        raise InputError(path, f"not a selected-tokens file ({err.__class__.__name__})") from err
-    meta = {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items()}
+    table = read_verified(path, ["gaussian_id", "rank"], "selected-tokens file")
+    meta = metadata_of(table.schema)
     if "sampler" not in meta or "n_blocks" not in meta:
         raise InputError(path, "selected-tokens metadata lacks 'sampler' or 'n_blocks'")
     ids = table.column("gaussian_id").to_numpy().astype(np.int64)

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import zarr
 
-from pipeline.artifacts.zarr_groups import open_store
+from pipeline.artifacts.zarr_groups import create_array, open_store, read
 from pipeline.core.errors import InputError
 
 STORE_VERSION = 1
@@ -52,18 +52,18 @@ def create_tokens(
     codec: str,
     level: int,
 ) -> zarr.Array:
-    """A new token store group at `path`; returns the empty `tokens` array to fill."""
+    """A new token store group at `path`; returns the empty `tokens` array to fill. Chunks
+    carry a checksum after the codec (`zarr_groups.create_array`); stamp the store when full."""
     group = zarr.open_group(path, mode="w", zarr_format=3)
-    ids = group.create_array(
-        "frame_ids", shape=frame_ids.shape, dtype="int64", chunks=(max(1, len(frame_ids)),)
-    )
+    ids = create_array(group, "frame_ids", frame_ids.shape, "int64", (max(1, len(frame_ids)),))
     ids[...] = frame_ids
-    tokens = group.create_array(
+    tokens = create_array(
+        group,
         "tokens",
-        shape=(n_frames, tokens_per_frame, dim),
-        dtype="float16",
-        chunks=(1, tokens_per_frame, dim),
-        compressors=compressors(codec, level),
+        (n_frames, tokens_per_frame, dim),
+        "float16",
+        (1, tokens_per_frame, dim),
+        compressors(codec, level),
     )
     group.attrs.update({**attrs, "version": STORE_VERSION})
     return tokens
@@ -115,7 +115,7 @@ def open_tokens(path: Path | str, dim: int | None = None, model: str | None = No
         )
     if model is not None and attrs.get("model") != model:
         raise InputError(path, f"tokens come from model {attrs.get('model')!r}, not {model!r}")
-    return TokenStore(path, tokens, ids[...], attrs)
+    return TokenStore(path, tokens, read(ids, store=path), attrs)
 
 
 SOURCE_ATTRS = ("model", "revision", "vision_feature_layer")  # must agree across stores
@@ -148,21 +148,15 @@ def read_frames(store: TokenStore, frames: int | slice) -> np.ndarray:
     the autoencoder's weights into NaN. Every frame is read in the first epoch, so a bad
     one stops training early.
     """
-    try:
-        tokens = np.asarray(store.tokens[frames])
-    except (RuntimeError, ValueError, OSError) as err:  # a truncated or garbled chunk
-        raise InputError(store.path / "tokens", f"frames {frames}: unreadable ({err})") from err
+    tokens = read(store.tokens, frames, store.path)
     if (tokens.view(np.uint16) & 0x7FFF).max() >= 0x7C00:  # exponent all ones: inf or NaN
         raise InputError(store.path / "tokens", f"frames {frames}: non-finite tokens")
     return tokens
 
 
 def _open(path: Path) -> TokenStore:
-    """`open_tokens`, with a garbled zarr.json also reported as bad input."""
-    try:
-        store = open_tokens(path)
-    except ValueError as err:
-        raise InputError(path, f"not a readable token store ({err.__class__.__name__})") from err
+    """`open_tokens`, checked to hold frames and a grid that fits them."""
+    store = open_tokens(path)
     if store.tokens.shape[0] < 1:
         raise InputError(path / "tokens", "token store holds no frames")
     frame_grid(store)

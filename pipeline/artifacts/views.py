@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from pipeline.artifacts.zarr_groups import open_store
+from pipeline.artifacts.zarr_groups import create_array, open_store, read
 from pipeline.core.errors import InputError
 
 
@@ -45,7 +45,8 @@ def _expected(f: int, vlm: tuple[int, int], splat: tuple[int, int]) -> dict[str,
 
 
 def write_views(path: Path, views: Views, attrs: dict) -> None:
-    """Write `views` as a zarr v3 group at `path`, every image array chunked by frame."""
+    """Write `views` as a zarr v3 group at `path`, every image array chunked by frame, each
+    chunk with a checksum (`zarr_groups.create_array`); the caller stamps it when done."""
     group = zarr.open_group(path, mode="w", zarr_format=3)
     arrays = {
         "frame_ids": views.frame_ids,
@@ -58,8 +59,7 @@ def write_views(path: Path, views: Views, attrs: dict) -> None:
         arrays["depth"] = views.depth
     for name, data in arrays.items():
         chunks = (1, *data.shape[1:]) if data.ndim > 2 else data.shape
-        array = group.create_array(name, shape=data.shape, dtype=data.dtype, chunks=chunks)
-        array[...] = data
+        create_array(group, name, data.shape, data.dtype, chunks)[...] = data
     group.attrs.update(
         {
             "scene_id": views.scene_id,
@@ -95,16 +95,15 @@ def open_views(path: Path | str) -> zarr.Group:
 def read_views(path: Path | str) -> Views:
     """Load a whole views store (small: tens of frames at 384^2 and 32^2) into memory."""
     group = open_views(path)
-    members = dict(group.arrays())
+    members = {name: read(array, store=path) for name, array in group.arrays()}
     return Views(
         scene_id=str(group.attrs["scene_id"]),
-        frame_ids=members["frame_ids"][...],
-        c2w=members["c2w"][...],
-        K=members["K"][...],
-        rgb_vlm=members["rgb_vlm"][...],
-        rgb=members["rgb"][...],
+        frame_ids=members["frame_ids"],
+        c2w=members["c2w"],
+        K=members["K"],
+        rgb_vlm=members["rgb_vlm"],
+        rgb=members["rgb"],
         source_size=tuple(group.attrs["source_size"]),
         crop=tuple(group.attrs["crop"]),
-        depth=members["depth"][...] if "depth" in members else None,
+        depth=members.get("depth"),
     )
-

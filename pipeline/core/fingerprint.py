@@ -8,10 +8,16 @@ Each artifact format carries the stamp where it has room for one:
 
 | output | where the stamp lives |
 |---|---|
-| `<scene>.zarr` store | the group attribute `fingerprint` |
+| `<scene>.zarr` store | the group attribute `fingerprint` (with `manifest`, `stamp_store`) |
 | `<scene>.parquet` table | the file metadata key `fingerprint` |
+| `<scene>.ply` | the header comment `fingerprint <stamp>` |
 | `<scene>.png` preview | the PNG text chunk `fingerprint` |
 | any other file (answers) | a sidecar `.<stem>.fingerprint` beside it |
+
+`is_done` also asks that the output be complete (`pipeline.core.integrity`): a zarr store
+has every array of its manifest and every chunk; a Parquet file's columns match the row
+count and content hashes in its metadata. A damaged output is therefore not done, and a
+rerun rebuilds it.
 
 `identity(path)` is what downstream fingerprints use for an input: its stamp when a stage
 made it, else a hash of its content.
@@ -87,13 +93,41 @@ def read_stamp(path: Path | str) -> str | None:
         return _parquet_stamp(path)
     if path.suffix == ".png":
         return _png_stamp(path)
+    if path.suffix == ".ply":
+        return _ply_stamp(path)
     stamp = sidecar(path)
     return stamp.read_text().strip() if stamp.is_file() else None
 
 
 def is_done(path: Path | str, expected: str) -> bool:
-    """A finished output stamped with `expected` is already at `path`."""
-    return read_stamp(path) == expected
+    """A finished output stamped with `expected` is already at `path`, and it is complete:
+    a zarr store has all its arrays and chunks, a Parquet file matches its content hashes."""
+    from pipeline.core import integrity
+
+    path = Path(path)
+    if read_stamp(path) != expected:
+        return False
+    if path.is_dir():
+        return integrity.zarr_problem(path) is None
+    if path.suffix == ".parquet":
+        return integrity.parquet_problem(path) is None
+    return True
+
+
+def stamp_store(path: Path | str, stamp: str) -> None:
+    """Stamp a finished zarr store, last: the `fingerprint` attribute and the `manifest` of
+    its arrays (shapes and chunk shapes) that `is_done` checks the chunks on disk against."""
+    import zarr
+
+    from pipeline.core.integrity import MANIFEST_KEY, zarr_manifest
+
+    group = zarr.open_group(path, mode="r+")
+    group.attrs.update({MANIFEST_KEY: zarr_manifest(group), STAMP_KEY: stamp})
+
+
+def ply_comment(stamp: str) -> str:
+    """The PLY header comment that stamps a `.ply` file (`read_stamp` reads it back)."""
+    return f"{STAMP_KEY} {stamp}"
 
 
 def identity(path: Path | str) -> str:
@@ -138,3 +172,14 @@ def _png_stamp(path: Path) -> str | None:
             return getattr(image, "text", {}).get(STAMP_KEY)
     except (OSError, SyntaxError):
         return None
+
+
+def _ply_stamp(path: Path) -> str | None:
+    prefix = f"comment {STAMP_KEY} ".encode()
+    with path.open("rb") as stream:
+        for line in stream:
+            if line.startswith(prefix):
+                return line[len(prefix) :].strip().decode(errors="replace") or None
+            if line.strip() == b"end_header" or not line.endswith(b"\n"):
+                return None
+    return None

@@ -10,7 +10,7 @@ import torch
 from torch import Tensor
 
 from pipeline.artifacts.views import read_views
-from pipeline.artifacts.zarr_groups import open_store
+from pipeline.artifacts.zarr_groups import open_store, read
 from pipeline.core.errors import InputError
 
 
@@ -53,7 +53,7 @@ def load_scene(views_path: Path, targets_path: Path) -> Scene:
     """Read a views store and its targets store, checking that their frames agree."""
     views = read_views(views_path)
     _, members = open_store(targets_path, "targets store", ("codes", "frame_ids"))
-    frame_ids = members["frame_ids"][...]
+    frame_ids = read(members["frame_ids"], store=targets_path)
     if not np.array_equal(frame_ids, views.frame_ids):
         raise InputError(targets_path, f"frame_ids differ from those of {views_path}")
     codes = members["codes"]
@@ -65,7 +65,9 @@ def load_scene(views_path: Path, targets_path: Path) -> Scene:
         rgb=torch.from_numpy(views.rgb).permute(0, 3, 1, 2).float() / 255,
         K=torch.from_numpy(views.K).float(),
         c2w=torch.from_numpy(views.c2w).float(),
-        codes=crop_codes(torch.from_numpy(codes[...].astype(np.float32)), views.crop, size),
+        codes=crop_codes(
+            torch.from_numpy(read(codes, store=targets_path).astype(np.float32)), views.crop, size
+        ),
         depth=None if views.depth is None else torch.from_numpy(views.depth),
     )
 

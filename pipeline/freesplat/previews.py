@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, PngImagePlugin
 
-from pipeline.core.atomic import atomic_path
 from pipeline.freesplat.render import Rendered
 
 PANELS = 4  # frame, rendered RGB, codes PCA, depth
@@ -64,9 +63,8 @@ def preview_image(frames: np.ndarray, rendered: Rendered, scale: int) -> np.ndar
 
 
 def write_preview(path: Path, image: np.ndarray, fingerprint: str) -> None:
-    """The PNG at `path`, atomically, with `fingerprint` in a text chunk."""
+    """The PNG at `path` (the caller makes it atomic), with `fingerprint` in a text chunk."""
     info = PngImagePlugin.PngInfo()
     info.add_text("fingerprint", fingerprint)
-    with atomic_path(path) as tmp:
-        Image.fromarray(image).save(tmp, format="PNG", pnginfo=info)
+    Image.fromarray(image).save(path, format="PNG", pnginfo=info)
 

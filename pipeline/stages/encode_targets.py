@@ -23,11 +23,12 @@ from pipeline.artifacts.tokens import (
     scene_id,
     token_source,
 )
+from pipeline.artifacts.zarr_groups import create_array
 from pipeline.autoencoder.model import WEIGHTS, Autoencoder, load_autoencoder
 from pipeline.core.atomic import atomic_path, output_root, prune_stale
 from pipeline.core.distributed import Shard, device_for_rank
 from pipeline.core.errors import InputError
-from pipeline.core.fingerprint import file_sha256, fingerprint, identity, is_done
+from pipeline.core.fingerprint import file_sha256, fingerprint, identity, is_done, stamp_store
 from pipeline.core.progress import StageTimer, console, track
 
 STORE_VERSION = 1
@@ -47,13 +48,13 @@ def encode_store(model: Autoencoder, store: TokenStore, path: Path, batch_frames
     rows, cols = frame_grid(store)
     group = zarr.open_group(path, mode="w", zarr_format=3)
     shape = (store.tokens.shape[0], rows, cols, model.config.code_dim)
-    codes = group.create_array("codes", shape=shape, dtype="float16", chunks=(1, *shape[1:]))
+    codes = create_array(group, "codes", shape, "float16", (1, *shape[1:]))
     for start in range(0, store.tokens.shape[0], batch_frames):
         stop = min(start + batch_frames, store.tokens.shape[0])
         tokens = torch.from_numpy(read_frames(store, slice(start, stop))).to(device).float()
         batch = model.encode(tokens.reshape(-1, store.dim)).half().cpu().numpy()
         codes[start:stop] = batch.reshape(stop - start, *shape[1:])
-    frame_ids = group.create_array("frame_ids", shape=store.frame_ids.shape, dtype="int64")
+    frame_ids = create_array(group, "frame_ids", store.frame_ids.shape, "int64")
     frame_ids[...] = store.frame_ids
 
 
@@ -103,13 +104,13 @@ def run(
                 encode_store(model, store, tmp, params.batch_frames)
                 zarr.open_group(tmp, mode="r+").attrs.update(
                     {
-                        "fingerprint": expected,
                         "version": STORE_VERSION,
                         "autoencoder": weights,
                         "code_dim": model.config.code_dim,
                         "grid": list(frame_grid(store)),
                     }
                 )
+                stamp_store(tmp, expected)
             written.append(target)
             frames += store.tokens.shape[0]
     skipped = len(stores) - len(written)

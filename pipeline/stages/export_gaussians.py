@@ -7,14 +7,19 @@ standard 3DGS layout, SH turned into world space), and a preview PNG of a few vi
 (`pipeline.freesplat.previews`) to the previews folder. Colour in the table is the
 view-independent SH DC term, SH_C0 * sh_dc + 0.5 clipped to [0, 1].
 
-Per scene atomic and resumable: a scene whose Parquet (written after its PLY) and preview
-carry the expected fingerprints is skipped. Under `torchrun`, rank r of W takes
+Per scene atomic and resumable: the three files are written to temporaries and renamed into
+place only when all are written (the stamped Parquet last), so they appear together or not
+at all; a scene whose Parquet (complete, `is_done`), PLY and preview carry the expected
+fingerprints is skipped. Under `torchrun`, rank r of W takes
 scenes[r::W]; rank 0 removes the files of scenes whose views are gone.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +28,7 @@ import torch
 from pipeline.artifacts.gaussians import SH_C0, GaussianTable, write_parquet, write_ply
 from pipeline.artifacts.scene_files import scene_paths
 from pipeline.artifacts.views import Views, read_views
-from pipeline.core.atomic import output_root, prune_stale
+from pipeline.core.atomic import atomic_path, output_root, prune_stale
 from pipeline.core.distributed import Shard, device_for_rank
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, is_done
@@ -113,6 +118,19 @@ def table_gaussians(g: gaussian_head.Gaussians) -> tuple[GaussianTable, np.ndarr
     return table, sh_rest.cpu().numpy()
 
 
+def write_together(writers: list[tuple[Path, Callable[[Path], None]]]) -> None:
+    """Call each `write(tmp)` on a temporary beside its `final`, then rename all into place in
+    list order (last: the file whose stamp marks the set done); a failure in any write
+    removes every temporary and is a one-line `InputError` naming the file (disk full...)."""
+    with contextlib.ExitStack() as stack:
+        temps = [stack.enter_context(atomic_path(final)) for final, _ in reversed(writers)]
+        for (final, write), tmp in zip(writers, reversed(temps), strict=True):
+            try:
+                write(tmp)
+            except OSError as err:
+                raise InputError(final, f"cannot write it ({err.strerror or err})") from err
+
+
 def run(
     params: ExportGaussiansParams,
     views_dir: Path,
@@ -156,7 +174,7 @@ def run(
             expected_preview = fingerprint(expected, dataclasses.asdict(params))
             target, ply = out / f"{scene}.parquet", out / f"{scene}.ply"
             preview = previews_dir / f"{scene}.png"
-            table_done = is_done(target, expected) and ply.is_file()
+            table_done = is_done(target, expected) and is_done(ply, expected)
             if table_done and is_done(preview, expected_preview):
                 done += 1
                 continue
@@ -165,14 +183,21 @@ def run(
                 gaussians, _ = model(rgb, K, c2w)
                 shown = torch.from_numpy(context_indices(len(rgb), params.preview_views, 0))
                 rendered = render(gaussians, c2w[shown], K[shown], tuple(rgb.shape[-2:]))
+            image = preview_image(views.rgb[shown.numpy()], rendered, params.preview_scale)
+            writers = [(preview, partial(write_preview, image=image, fingerprint=expected_preview))]
             if not table_done:
                 table, sh_rest = table_gaussians(gaussians)
-                write_ply(ply, table, sh_rest)
-                write_parquet(target, table, scene, model_hash, {"fingerprint": expected})
+                extra = {"fingerprint": expected}
+                writers = [
+                    (ply, partial(write_ply, gaussians=table, sh_rest=sh_rest, stamp=expected)),
+                    *writers,
+                    (target, partial(write_parquet, gaussians=table, scene_id=scene,
+                                     model_hash=model_hash, extra=extra)),
+                ]  # fmt: skip
+            write_together(writers)
+            if not table_done:
                 written.append(target)
                 total += len(table)
-            image = preview_image(views.rgb[shown.numpy()], rendered, params.preview_scale)
-            write_preview(preview, image, expected_preview)
             previews += 1
     timer.summary(
         len(mine),

@@ -22,10 +22,11 @@ import zarr
 from pipeline.artifacts.scene_files import scene_paths
 from pipeline.artifacts.tokens import CODECS, STORE_VERSION, create_tokens
 from pipeline.artifacts.views import open_views
+from pipeline.artifacts.zarr_groups import read
 from pipeline.core.atomic import atomic_path, output_root, prune_stale
 from pipeline.core.distributed import Shard, device_for_rank
 from pipeline.core.errors import InputError
-from pipeline.core.fingerprint import fingerprint, identity, is_done
+from pipeline.core.fingerprint import fingerprint, identity, is_done, stamp_store
 from pipeline.core.progress import StageTimer, console, track
 from pipeline.vlm.checkpoints import check_checkpoint, model_identity, resolve_dtype
 from pipeline.vlm.model import VLM
@@ -43,26 +44,33 @@ class ExtractTokensParams:
     level: int = 1  # codec level: Zstd(1) keeps ~1.08x at near-uncompressed speed
 
 
-def _batches(rgb_vlm: zarr.Array, batch_size: int) -> Iterator[tuple[int, np.ndarray]]:
-    """(start, uint8 [b, S, S, 3]) batches, each read on a thread while the last is used."""
+def _batches(rgb_vlm: zarr.Array, batch_size: int, store: Path) -> Iterator[tuple[int, np.ndarray]]:
+    """(start, uint8 [b, S, S, 3]) batches of the views `store`, each read on a thread while
+    the last is used."""
     n = rgb_vlm.shape[0]
     starts = list(range(0, n, batch_size))
     with ThreadPoolExecutor(max_workers=1) as reader:
-        pending = reader.submit(rgb_vlm.__getitem__, slice(0, batch_size)) if starts else None
+        pending = reader.submit(read, rgb_vlm, slice(0, batch_size), store) if starts else None
         for k, start in enumerate(starts):
             batch = pending.result()  # type: ignore[union-attr]
             if k + 1 < len(starts):
                 nxt = starts[k + 1]
-                pending = reader.submit(rgb_vlm.__getitem__, slice(nxt, nxt + batch_size))
+                pending = reader.submit(read, rgb_vlm, slice(nxt, nxt + batch_size), store)
             yield start, batch
 
 
 def extract_scene(
-    model: VLM, views: zarr.Group, store: Path, attrs: dict, params: ExtractTokensParams
+    model: VLM,
+    views: zarr.Group,
+    store: Path,
+    attrs: dict,
+    params: ExtractTokensParams,
+    views_path: Path,
 ) -> tuple[int, int]:
-    """Write the token store of one scene at `store` (a temporary path); (frames, non-finite)."""
+    """Write the token store of one scene at `store` (a temporary path) from the views store
+    `views` (opened from `views_path`); (frames, non-finite). The caller stamps it."""
     rgb_vlm = views["rgb_vlm"]
-    frame_ids = views["frame_ids"][...]
+    frame_ids = read(views["frame_ids"], store=views_path)
     tokens = create_tokens(
         store,
         len(frame_ids),
@@ -76,7 +84,7 @@ def extract_scene(
     nonfinite = 0
     with ThreadPoolExecutor(max_workers=1) as writer:
         written: Future | None = None
-        for start, rgb in _batches(rgb_vlm, params.batch_size):
+        for start, rgb in _batches(rgb_vlm, params.batch_size, views_path):
             pixels = torch.from_numpy(rgb)
             if model.device.type == "cuda":
                 pixels = pixels.pin_memory()
@@ -154,10 +162,10 @@ def run(
                 "hidden_size": model.hidden_size,
                 "dtype": str(dtype).removeprefix("torch."),
                 "scene_id": str(views.attrs.get("scene_id", scene)),
-                "fingerprint": expected,
             }
             with atomic_path(target) as tmp:
-                n, bad = extract_scene(model, views, tmp, attrs, params)
+                n, bad = extract_scene(model, views, tmp, attrs, params, views_path)
+                stamp_store(tmp, expected)
             frames += n
             nonfinite += bad
             written.append(target)

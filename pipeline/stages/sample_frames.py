@@ -19,7 +19,7 @@ from pipeline.artifacts.scene_files import scene_paths
 from pipeline.artifacts.views import Views, write_views
 from pipeline.core.atomic import atomic_path, output_root
 from pipeline.core.errors import InputError
-from pipeline.core.fingerprint import fingerprint, is_done
+from pipeline.core.fingerprint import file_sha256, fingerprint, is_done, stamp_store
 from pipeline.core.progress import StageTimer, console, track
 
 STORE_VERSION = 1
@@ -114,10 +114,16 @@ def sample_scene(scene: SceneIndex, params: SampleFramesParams) -> Views:
 
 
 def scene_fingerprint(scene: SceneIndex, params: SampleFramesParams) -> str:
-    """Identity of a scene's inputs (frame files' sizes, poses, intrinsics) and the params."""
-    sizes = [scene.color_path(int(i)).stat().st_size for i in scene.frame_ids]
+    """Identity of a scene's inputs and the params: the SHA-256 of the chosen frames' colour
+    (and depth) files, which are all a store is decoded from, with every frame id and pose
+    (they decide the choice) and the intrinsics. Content, not sizes: a frame edited in place
+    to the same size changes it."""
+    picks = scene.frame_ids[
+        choose_frames(len(scene.frame_ids), params.count, params.seed, scene.scene_id)
+    ]
+    files = [scene.color_path(int(i)) for i in picks]
     if scene.has_depth:
-        sizes += [scene.depth_path(int(i)).stat().st_size for i in scene.frame_ids]
+        files += [scene.depth_path(int(i)) for i in picks]
     return fingerprint(
         STORE_VERSION,
         dataclasses.asdict(params),
@@ -125,7 +131,7 @@ def scene_fingerprint(scene: SceneIndex, params: SampleFramesParams) -> str:
         scene.frame_ids,
         scene.c2w,
         scene.K_color,
-        sizes,
+        [file_sha256(path) for path in files],
     )
 
 
@@ -156,7 +162,8 @@ def run(
                 continue
             views = sample_scene(scene, params)
             with atomic_path(store) as tmp:
-                write_views(tmp, views, {"fingerprint": expected, "version": STORE_VERSION})
+                write_views(tmp, views, {"version": STORE_VERSION})
+                stamp_store(tmp, expected)
             written.append(store)
     frames = len(written) * params.count
     timer.summary(len(scenes), f"{frames} frames written, {skipped} scenes already done")

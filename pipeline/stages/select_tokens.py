@@ -22,12 +22,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipeline.artifacts.gaussians import read_metadata, read_parquet, write_table
+from pipeline.artifacts.gaussians import read_metadata, read_parquet
 from pipeline.artifacts.scene_files import scene_paths
 from pipeline.artifacts.selected import FRAMES, SAMPLERS, selection_table
+from pipeline.artifacts.tables import write_table
 from pipeline.artifacts.tokens import TOKENS_PER_BLOCK, open_tokens
 from pipeline.autoencoder.model import WEIGHTS, load_autoencoder
-from pipeline.core.atomic import output_root
+from pipeline.core.atomic import atomic_path, output_root
 from pipeline.core.distributed import resolve_device
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, identity, is_done
@@ -160,7 +161,8 @@ def run(
                 "scene_id": scene,
                 "fingerprint": expected,
             }
-            write_table(target, selection_table(*selection, metadata))
+            with atomic_path(target) as tmp:
+                write_table(tmp, selection_table(*selection, metadata))
             written.append(target)
     skipped = len(inputs) - len(written)
     timer.summary(len(inputs), f"{len(written)} written, {skipped} already done")

@@ -24,6 +24,7 @@ from pipeline.artifacts.gaussians import read_parquet
 from pipeline.artifacts.qa import Question
 from pipeline.artifacts.selected import FRAMES, Selected, read_selected
 from pipeline.artifacts.tokens import TOKENS_PER_BLOCK, open_tokens
+from pipeline.artifacts.zarr_groups import read
 from pipeline.core.errors import InputError
 from pipeline.vlm.model import VLM
 
@@ -118,8 +119,8 @@ def frame_tokens(store_path: Path, ids: np.ndarray, dim: int) -> torch.Tensor:
     if len(ids) and (ids.min() < 0 or frames.max() >= store.tokens.shape[0]):
         raise InputError(store_path, f"selected ids reach frame {frames.max()} of the store")
     wanted, inverse = np.unique(frames, return_inverse=True)
-    read = store.tokens.get_orthogonal_selection((wanted, slice(None), slice(None)))
-    return torch.from_numpy(np.asarray(read[inverse, cols], dtype=np.float32))
+    rows = read(store.tokens, (wanted, slice(None), slice(None)), store_path, orthogonal=True)
+    return torch.from_numpy(np.asarray(rows[inverse, cols], dtype=np.float32))
 
 
 @dataclasses.dataclass(frozen=True)

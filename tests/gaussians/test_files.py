@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 
 import numpy as np
 import pandas as pd
@@ -41,12 +42,16 @@ def test_schema_and_metadata(written):
     assert schema.names == [*SCALARS, "code"]
     assert all(schema.field(c).type == pa.float32() for c in SCALARS)
     assert schema.field("code").type == pa.list_(pa.float32(), 16)
-    assert read_metadata(path) == {
+    metadata = read_metadata(path)
+    digests = json.loads(metadata.pop("content_sha256"))
+    assert metadata == {
         "scene_id": "scene0000_00",
         "code_dim": "16",
         "model": "abc123",
         "fingerprint": "f0",
+        "rows": "1500",
     }
+    assert sorted(digests) == sorted(schema.names)
     assert pq.ParquetFile(path).metadata.num_rows == 1500
 
 
