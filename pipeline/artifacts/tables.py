@@ -15,7 +15,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pipeline.core.errors import InputError
+from pipeline.core.errors import InputError, first_line
 from pipeline.core.integrity import content_metadata, table_problem
 
 # Parquet writer options, fixed so that the same table gives the same bytes. zstd(1) with
@@ -65,7 +65,7 @@ def read_verified(path: Path, columns: Sequence[str], what: str) -> pa.Table:
     try:
         table = pq.read_table(path, columns=list(columns))
     except (OSError, pa.ArrowException) as err:
-        problem = str(err).splitlines()[0] if str(err) else err.__class__.__name__
+        problem = first_line(err)
         raise InputError(path, f"damaged {what} ({problem})") from err
     problem = table_problem(table, metadata_of(table.schema), columns)
     if problem is not None:

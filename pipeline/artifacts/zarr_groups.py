@@ -18,7 +18,7 @@ import numpy as np
 import zarr
 from zarr.codecs import Crc32cCodec
 
-from pipeline.core.errors import InputError
+from pipeline.core.errors import InputError, first_line
 from pipeline.core.integrity import zarr_problem
 
 DEFAULT = "auto"  # zarr's default compressor for the dtype (Zstd level 0 for numbers)
@@ -78,7 +78,7 @@ def open_store(
     except (FileNotFoundError, zarr.errors.GroupNotFoundError) as err:
         raise InputError(path, f"not a {kind} (no zarr group here)") from err
     except (ValueError, TypeError, KeyError) as err:  # JSON or metadata that zarr cannot parse
-        problem = str(err).splitlines()[0] if str(err) else err.__class__.__name__
+        problem = first_line(err)
         raise InputError(_bad_metadata(path), f"not valid zarr metadata ({problem})") from err
     for name in required:
         if name not in members:
@@ -98,6 +98,6 @@ def read(
     try:
         return np.asarray(array.oindex[selection] if orthogonal else array[selection])
     except (ValueError, RuntimeError, OSError) as err:
-        problem = str(err).splitlines()[0] if str(err) else err.__class__.__name__
+        problem = first_line(err)
         where = Path(store) / array.basename if store else Path(array.basename)
         raise InputError(where, f"damaged chunk data ({problem})") from err

@@ -16,12 +16,12 @@ from typing import Any
 
 import torch
 import torch.nn.functional as F
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 from torch import nn
 
 from pipeline.core.atomic import atomic_path
-from pipeline.core.errors import InputError
+from pipeline.core.errors import InputError, first_line
+from pipeline.core.weights import load_weights, read_json_object
 
 WEIGHTS = "model.safetensors"
 CONFIG = "config.json"
@@ -119,13 +119,13 @@ def read_config(ae_dir: Path) -> tuple[AutoencoderConfig, dict[str, Any]]:
     path = Path(ae_dir) / CONFIG
     if not path.is_file():
         raise InputError(path, "autoencoder config not found (run train-ae first)")
+    data = read_json_object(path)
+    if data.get("format") != FORMAT:
+        raise InputError(path, f"not an autoencoder config (format {data.get('format')!r})")
     try:
-        data = json.loads(path.read_text())
-        if data.get("format") != FORMAT:
-            raise InputError(path, f"not an autoencoder config (format {data.get('format')!r})")
         return AutoencoderConfig(**data["config"]), dict(data.get("token_source") or {})
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as err:
-        raise InputError(path, f"unreadable autoencoder config ({err})") from err
+    except (KeyError, TypeError, ValueError, AttributeError) as err:
+        raise InputError(path, f"unreadable autoencoder config ({first_line(err)})") from err
 
 
 def load_autoencoder(ae_dir: Path | str, device: torch.device | str = "cpu") -> Autoencoder:
@@ -136,9 +136,9 @@ def load_autoencoder(ae_dir: Path | str, device: torch.device | str = "cpu") -> 
     if not weights.is_file():
         raise InputError(weights, "autoencoder weights not found (run train-ae first)")
     model = Autoencoder(config, token_source)
+    state = load_weights(weights)
     try:
-        model.load_state_dict(load_file(str(weights)))
-    except (RuntimeError, SafetensorError) as err:  # wrong keys/shapes, or not safetensors
-        problem = str(err).splitlines()[0]
-        raise InputError(weights, f"weights do not match config.json ({problem})") from err
+        model.load_state_dict(state)
+    except RuntimeError as err:  # wrong keys or shapes
+        raise InputError(weights, f"weights do not match config.json ({first_line(err)})") from err
     return model.to(device).eval()

@@ -12,3 +12,10 @@ class InputError(Exception):
         self.path = Path(path)
         self.problem = problem
         super().__init__(f"{self.path}: {problem}")
+
+
+def first_line(err: BaseException) -> str:
+    """An exception's message cut to its first line (its class name when it has none), for
+    the `problem` of an `InputError` that wraps a library's error."""
+    text = str(err).strip()
+    return text.splitlines()[0] if text else err.__class__.__name__

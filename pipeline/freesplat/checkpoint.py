@@ -13,9 +13,11 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 
 from pipeline.core.atomic import atomic_path
+from pipeline.core.errors import InputError
+from pipeline.core.weights import load_weights, read_json_object
 
 STATE = "state.json"
 
@@ -65,7 +67,9 @@ def checkpoints(root: Path) -> list[Path]:
 def latest_state(root: Path, fingerprint: str) -> tuple[Path, dict[str, Any]] | None:
     """The newest checkpoint of the run with `fingerprint`, or None (other runs' are ignored)."""
     for path in reversed(checkpoints(root)):
-        state = json.loads((path / STATE).read_text())
+        state = read_json_object(path / STATE)
+        if "fingerprint" not in state:
+            raise InputError(path / STATE, "not a checkpoint state (no 'fingerprint')")
         if state["fingerprint"] == fingerprint:
             return path, state
     return None
@@ -80,9 +84,9 @@ def load_checkpoint(
 ) -> int:
     """Restore model, optimizer and scheduler in place; returns the number of steps done."""
     device = next(model.parameters()).device
-    model.load_state_dict(load_file(str(path / "model.safetensors"), device=str(device)))
+    model.load_state_dict(load_weights(path / "model.safetensors", device))
     per_param: dict[int, dict[str, torch.Tensor]] = {}
-    for key, value in load_file(str(path / "optimizer.safetensors"), device=str(device)).items():
+    for key, value in load_weights(path / "optimizer.safetensors", device).items():
         index, name = key.split(".", 1)
         per_param.setdefault(int(index), {})[name] = value
     optimizer.load_state_dict({"state": per_param, "param_groups": state["param_groups"]})

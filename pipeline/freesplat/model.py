@@ -9,9 +9,11 @@ import json
 from pathlib import Path
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 from torch import Tensor, nn
 
+from pipeline.core.errors import InputError, first_line
+from pipeline.core.weights import load_weights, read_json_object
 from pipeline.freesplat.config import FreeSplatConfig
 from pipeline.freesplat.cost_volume import CostVolume, select_sources
 from pipeline.freesplat.depth import DepthNet
@@ -60,9 +62,13 @@ def save_model(model: FreeSplat, out: Path) -> None:
 
 
 def load_model(folder: Path, device: torch.device | str = "cpu") -> FreeSplat:
-    """The model saved by `save_model` (the backbone is built without downloading weights)."""
-    values = json.loads((folder / CONFIG).read_text())
-    cfg = FreeSplatConfig.from_dict({**values, "pretrained": False}, str(folder / CONFIG))
-    model = FreeSplat(cfg)
-    model.load_state_dict(load_file(str(folder / WEIGHTS)))
+    """The model saved by `save_model` (the backbone is built without downloading weights);
+    a garbled config.json, a truncated or foreign weights file is a one-line `InputError`."""
+    values = read_json_object(folder / CONFIG)
+    try:
+        cfg = FreeSplatConfig.from_dict({**values, "pretrained": False}, str(folder / CONFIG))
+        model = FreeSplat(cfg)
+    except (TypeError, ValueError) as err:  # values of the wrong type or size
+        raise InputError(folder / CONFIG, f"not a splat model config ({first_line(err)})") from err
+    model.load_state_dict(load_weights(folder / WEIGHTS))
     return model.to(device)

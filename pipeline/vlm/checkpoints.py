@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -10,6 +9,7 @@ import torch
 
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import tree_sha256
+from pipeline.core.weights import read_json_object
 
 MODEL_TYPE = "llava_onevision"
 
@@ -54,10 +54,7 @@ def model_type(model: str, revision: str | None = None) -> str:
             raise InputError(path, "model directory not found")
         if not (path / "config.json").is_file():
             raise InputError(path, "no config.json: not a Hugging Face model directory")
-        try:
-            return str(json.loads((path / "config.json").read_text()).get("model_type"))
-        except json.JSONDecodeError as err:
-            raise InputError(path / "config.json", f"not valid JSON ({err.msg})") from err
+        return str(read_json_object(path / "config.json").get("model_type"))
     from transformers import AutoConfig
 
     try:

@@ -19,13 +19,15 @@ from __future__ import annotations
 import copy
 import dataclasses
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from pipeline.core.errors import InputError
-from pipeline.vlm.checkpoints import check_checkpoint, quiet, resolve_dtype
+from pipeline.core.errors import InputError, first_line
+from pipeline.core.weights import check_weights
+from pipeline.vlm.checkpoints import check_checkpoint, is_local, quiet, resolve_dtype
 
 SYSTEM_PROMPT = "You are a helpful assistant."  # the qwen_1_5 conversation template
 IMAGE_TOKEN = "<image>"
@@ -108,13 +110,19 @@ class VLM:
         quiet()
         device = torch.device(device)
         torch_dtype = resolve_dtype(dtype, device)
+        if is_local(model):  # a truncated weights file: name it, not a parser traceback
+            for weights in sorted(Path(model).glob("*.safetensors")):
+                check_weights(weights)
         try:
             net = LlavaOnevisionForConditionalGeneration.from_pretrained(
                 model, revision=revision, dtype=torch_dtype
             )
             processor = LlavaOnevisionProcessor.from_pretrained(model, revision=revision)
-        except (OSError, ValueError) as err:
-            raise InputError(model, f"cannot load the LLaVA-OneVision checkpoint ({err})") from err
+        except (OSError, ValueError, KeyError, TypeError) as err:  # files transformers rejects
+            problem = first_line(err)
+            raise InputError(
+                model, f"cannot load the LLaVA-OneVision checkpoint ({problem})"
+            ) from err
         norm = Normalisation.from_processor(processor.image_processor)
         return cls(net.to(device), processor.tokenizer, norm, name=model, revision=revision)
 

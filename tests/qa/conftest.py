@@ -8,12 +8,12 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
 from pipeline.artifacts.gaussians import GaussianTable, write_parquet
+from pipeline.artifacts.tables import write_table
 from pipeline.artifacts.tokens import TOKENS_PER_BLOCK
 from pipeline.autoencoder.model import Autoencoder, AutoencoderConfig, save_autoencoder
 from pipeline.stages import make_tiny_vlm as tiny_vlm
@@ -86,8 +86,7 @@ def write_selected(path: Path, ids: np.ndarray, sampler: str, n_blocks: int) -> 
     ).replace_schema_metadata(
         {"sampler": sampler, "n_blocks": str(n_blocks), "k": str(len(ids))}
     )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    pq.write_table(table, path)
+    write_table(path, table)
     return path
 
 
