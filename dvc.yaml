@@ -115,6 +115,7 @@ stages:
       - data/targets
       - pipeline/stages/train_splat.py
       - pipeline/artifacts/gaussians.py
+      - pipeline/artifacts/tables.py
       - pipeline/artifacts/views.py
       - pipeline/artifacts/zarr_groups.py
       - pipeline/core
@@ -143,6 +144,7 @@ stages:
       - pipeline/stages/export_gaussians.py
       - pipeline/artifacts/gaussians.py
       - pipeline/artifacts/scene_files.py
+      - pipeline/artifacts/tables.py
       - pipeline/artifacts/views.py
       - pipeline/artifacts/zarr_groups.py
       - pipeline/core
@@ -169,6 +171,7 @@ stages:
       - pipeline/artifacts/gaussians.py
       - pipeline/artifacts/scene_files.py
       - pipeline/artifacts/selected.py
+      - pipeline/artifacts/tables.py
       - pipeline/artifacts/tokens.py
       - pipeline/artifacts/zarr_groups.py
       - pipeline/autoencoder
@@ -196,6 +199,7 @@ stages:
       - pipeline/artifacts/gaussians.py
       - pipeline/artifacts/qa.py
       - pipeline/artifacts/selected.py
+      - pipeline/artifacts/tables.py
       - pipeline/artifacts/tokens.py
       - pipeline/artifacts/zarr_groups.py
       - pipeline/autoencoder
@@ -228,6 +232,7 @@ stages:
       - pipeline/artifacts/gaussians.py
       - pipeline/artifacts/qa.py
       - pipeline/artifacts/selected.py
+      - pipeline/artifacts/tables.py
       - pipeline/artifacts/tokens.py
       - pipeline/artifacts/zarr_groups.py
       - pipeline/autoencoder
@@ -256,6 +261,7 @@ stages:
       - pipeline/stages/evaluate.py
       - pipeline/artifacts/gaussians.py
       - pipeline/artifacts/qa.py
+      - pipeline/artifacts/tables.py
       - pipeline/core
       - pipeline/metrics
       - pipeline/vlm/checkpoints.py
