@@ -178,11 +178,11 @@ def test_bad_token_stores_are_one_line_errors(tmp_path: Path):
     cases["lacks the array 'frame_ids'"] = lambda: open_token_stores(tmp_path / "ids")
     garbled = write_store(tmp_path / "garbled" / "a.zarr", np.ones((2, 9, 16)))
     (garbled / "zarr.json").write_text("{not json")
-    cases["not a readable token store"] = lambda: open_token_stores(tmp_path / "garbled")
+    cases["zarr.json: not valid zarr metadata"] = lambda: open_token_stores(tmp_path / "garbled")
     chunk = good / "tokens" / "c" / "1" / "0" / "0"
     chunk.write_bytes(chunk.read_bytes()[:5])
     stores = open_token_stores(tmp_path / "tokens", ["a"])
-    cases["frames 1: unreadable"] = lambda: token_loader.read_frames(stores[0], 1)
+    cases["tokens: damaged chunk data"] = lambda: token_loader.read_frames(stores[0], 1)
     split = tmp_path / "split.txt"
     split.write_text("a\nmissing_scene\n")
     cases["lack a token store"] = lambda: open_token_stores(
