@@ -89,7 +89,7 @@ stages:
           cache: false
 
   encode-targets:
-    cmd: splattalk encode-targets --tokens data/tokens --ae data/ae --out data/targets
+    cmd: splattalk encode-targets --tokens data/tokens --ae data/ae --out data/targets --prune
     deps:
       - data/tokens
       - data/ae/model.safetensors
@@ -136,7 +136,7 @@ stages:
   export-gaussians:
     cmd: >-
       splattalk export-gaussians --views data/views --splat data/splat --out data/gaussians
-      --previews reports/previews
+      --previews reports/previews --prune
     deps:
       - data/views
       - data/splat
@@ -195,6 +195,7 @@ stages:
       - pipeline/stages/finetune.py
       - pipeline/artifacts/gaussians.py
       - pipeline/artifacts/qa.py
+      - pipeline/artifacts/scene_files.py
       - pipeline/artifacts/selected.py
       - pipeline/artifacts/tokens.py
       - pipeline/artifacts/zarr_groups.py
@@ -227,6 +228,7 @@ stages:
       - pipeline/stages/answer.py
       - pipeline/artifacts/gaussians.py
       - pipeline/artifacts/qa.py
+      - pipeline/artifacts/scene_files.py
       - pipeline/artifacts/selected.py
       - pipeline/artifacts/tokens.py
       - pipeline/artifacts/zarr_groups.py

@@ -6,7 +6,8 @@ output. Most commands read one section, named after the command; `select-tokens`
 `evaluate` and `ablate` also read the top-level `sampler`, `answer` and `ask` read
 `lora.enabled`, `finetune` reads `lora` and `answer`, and `evaluate` reads `score`,
 `answer`, `select_tokens.n_blocks` and `lora.enabled` (for its table row). Bad input (an
-`InputError`) becomes a one-line message and exit status 2.
+`InputError`, or an OS error on a path such as an unwritable or full output folder) becomes
+a one-line message and exit status 2.
 """
 
 from __future__ import annotations
@@ -40,10 +41,26 @@ DeviceOption = Annotated[
 SeedOption = Annotated[
     int | None, typer.Option("--seed", help="override the seed of this stage's params section")
 ]
+PruneOption = Annotated[
+    bool,
+    typer.Option(
+        "--prune", help="remove finished outputs of scenes absent from the inputs (kept by default)"
+    ),
+]
+
+
+def os_error_line(err: OSError) -> str | None:
+    """`<file>: <problem>` for an OS error on a path (unwritable or full output folder, ...);
+    None for an OS error without a file name, which is not about a path the user gave."""
+    if err.filename is None:
+        return None
+    problem = (err.strerror or str(err)).lower()  # "permission denied", "no space left on ..."
+    return f"{err.filename}: {problem}"
 
 
 def stage_command(name: str) -> Callable[[F], F]:
-    """Register a stage command whose `InputError`s print as one line and exit with status 2."""
+    """Register a stage command whose `InputError`s, and OS errors on a path, print as one
+    line and exit with status 2."""
 
     def decorate(fn: F) -> F:
         @functools.wraps(fn)
@@ -52,6 +69,12 @@ def stage_command(name: str) -> Callable[[F], F]:
                 return fn(*args, **kwargs)
             except InputError as err:
                 typer.echo(f"splattalk {name}: error: {err}", err=True)
+                sys.exit(2)
+            except OSError as err:
+                line = os_error_line(err)
+                if line is None:
+                    raise
+                typer.echo(f"splattalk {name}: error: {line}", err=True)
                 sys.exit(2)
 
         app.command(name)(wrapper)
@@ -141,6 +164,7 @@ def extract_tokens_command(
     scene: Annotated[str | None, typer.Option(help="process only this scene")] = None,
     params_file: ParamsOption = DEFAULT_PARAMS,
     device: DeviceOption = "auto",
+    prune: PruneOption = False,
 ) -> None:
     """LLaVA-OneVision's visual tokens [F, 729, D] per scene; resumable; sharded under torchrun."""
     from pipeline.core.params import load_section
@@ -149,7 +173,7 @@ def extract_tokens_command(
     params = load_section(extract_tokens.ExtractTokensParams, "extract_tokens", params_file)
     if model is not None:
         params.model = model
-    extract_tokens.run(params, views, out, device=device, only_scene=scene)
+    extract_tokens.run(params, views, out, device=device, only_scene=scene, prune=prune)
 
 
 @stage_command("train-ae")
@@ -193,13 +217,14 @@ def encode_targets_command(
     ),
     params_file: ParamsOption = DEFAULT_PARAMS,
     device: DeviceOption = "auto",
+    prune: PruneOption = False,
 ) -> None:
     """Every frame's tokens -> codes [F, 27, 27, C] on the unit sphere (language-field targets)."""
     from pipeline.core.params import load_section
     from pipeline.stages import encode_targets
 
     params = load_section(encode_targets.EncodeTargetsParams, "encode_targets", params_file)
-    encode_targets.run(params, tokens, ae, out, device=device)
+    encode_targets.run(params, tokens, ae, out, device=device, prune=prune)
 
 
 @stage_command("train-splat")
@@ -299,13 +324,16 @@ def export_gaussians_command(
     scene: Annotated[str | None, typer.Option(help="process only this scene")] = None,
     params_file: ParamsOption = DEFAULT_PARAMS,
     device: DeviceOption = "auto",
+    prune: PruneOption = False,
 ) -> None:
     """Each scene's Gaussians (all its views as context) as Parquet + PLY, with a preview PNG."""
     from pipeline.core.params import load_section
     from pipeline.stages import export_gaussians
 
     params = load_section(export_gaussians.ExportGaussiansParams, "export_gaussians", params_file)
-    export_gaussians.run(params, views, splat, out, previews, device=device, only_scene=scene)
+    export_gaussians.run(
+        params, views, splat, out, previews, device=device, only_scene=scene, prune=prune
+    )
 
 
 @stage_command("select-tokens")

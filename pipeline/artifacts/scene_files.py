@@ -7,6 +7,14 @@ from pathlib import Path
 from pipeline.core.errors import InputError
 
 
+def scene_path(folder: Path | str, scene: str, suffix: str) -> Path:
+    """`<folder>/<scene><suffix>` for a scene id given by the user (`--scene`, a QA file); an
+    id that is a path (`../x`, `/abs`, `a/b`) would reach outside `folder` and is an error."""
+    if Path(scene).name != scene or scene in ("", ".", ".."):
+        raise InputError(f"scene {scene!r}", f"not a scene of {folder} (a name, not a path)")
+    return Path(folder) / f"{scene}{suffix}"
+
+
 def scene_paths(
     folder: Path | str, suffix: str, what: str, only_scene: str | None = None
 ) -> dict[str, Path]:
@@ -17,7 +25,7 @@ def scene_paths(
     if not folder.is_dir():
         raise InputError(folder, f"folder of {what}s not found")
     if only_scene is not None:
-        path = folder / f"{only_scene}{suffix}"
+        path = scene_path(folder, only_scene, suffix)
         if not path.exists():
             raise InputError(path, f"{what} not found")
         return {only_scene: path}

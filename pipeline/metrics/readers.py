@@ -43,32 +43,39 @@ def _question_id(value: Any, where: str) -> str:
     return str(value)
 
 
+def _json_line(raw: bytes) -> tuple[Any, str]:
+    """The JSON value of one line and "", or None and what is wrong with the line."""
+    try:
+        return json.loads(raw.decode("utf-8")), ""
+    except UnicodeDecodeError as err:
+        return None, f"not valid UTF-8 (byte {err.start + 1})"
+    except json.JSONDecodeError as err:
+        return None, f"not valid JSON ({err.msg}, column {err.colno})"
+
+
 def read_predictions(
     path: Path, field: str = "prediction", skip_bad_lines: bool = False
 ) -> Predictions:
-    """Read a predictions JSONL; a line that is not a JSON object is an error naming its number,
-    or, with `skip_bad_lines`, is counted in `bad_lines`. Blank lines are ignored."""
+    """Read a predictions JSONL; a line that is not a JSON object (or not UTF-8) is an error
+    naming its number, or, with `skip_bad_lines`, is counted in `bad_lines`. Blank lines are
+    ignored."""
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "predictions file not found")
     by_id: dict[str, str] = {}
     line_of: dict[str, int] = {}
     bad: list[int] = []
-    with path.open(encoding="utf-8") as lines:
-        for number, line in enumerate(lines, start=1):
-            if not line.strip():
+    with path.open("rb") as lines:
+        for number, raw in enumerate(lines, start=1):
+            if not raw.strip():
                 continue
             where = f"{path}:{number}"
-            try:
-                record = json.loads(line)
-            except json.JSONDecodeError as err:
-                record, problem = None, f"not valid JSON ({err.msg}, column {err.colno})"
-            else:
-                problem = "not a JSON object"
+            record, problem = _json_line(raw)
             if not isinstance(record, dict):
                 if skip_bad_lines:
                     bad.append(number)
                     continue
+                problem = problem or "not a JSON object"
                 raise InputError(where, f"{problem}; --skip-bad-lines skips such lines")
             if "question_id" not in record:
                 raise InputError(where, "no question_id")

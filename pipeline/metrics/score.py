@@ -28,6 +28,10 @@ from pipeline.metrics.readers import READERS, Predictions, Reference, read_predi
 DATASETS = tuple(READERS)
 PROTOCOLS = tuple(CLEANERS)
 PTB_PROTOCOLS = {"chatscene", "scanqa"}  # LEO scores the cleaned strings untokenized
+# Every metric sees at most this many characters of a prediction (`capped_predictions` counts
+# the longer ones): METEOR's time grows with the length and a 10 MB line never returned, and a
+# benchmark answer is a few words, so a longer prediction cannot match any better.
+MAX_PREDICTION_CHARS = 1000
 
 
 @dataclasses.dataclass
@@ -102,6 +106,7 @@ def score(
     MSQA: LLM-Match per merged column and Overall (needs `judge`, named `judge_name`), and
     EM@1 / EM@1-R against the first answer.
     Values x100; `n` = questions scored. CIDEr depends on the scored set: score a split at once.
+    Predictions are cut to MAX_PREDICTION_CHARS first (`capped_predictions` counts them).
     """
     if dataset not in READERS:
         raise InputError(dataset, f"unknown dataset; choose one of {', '.join(DATASETS)}")
@@ -110,7 +115,7 @@ def score(
     refs = READERS[dataset](Path(annotations))
     preds = read_predictions(Path(predictions), prediction_field, skip_bad_lines)
     pairs = _join(preds, refs, Path(annotations))
-    texts = [p for p, _ in pairs]
+    texts = [p[:MAX_PREDICTION_CHARS] for p, _ in pairs]
     answers = [r.answers for _, r in pairs]
     metrics: dict[str, Any] = {"dataset": dataset}
     # Empty after cleaning: LEO's refined match counts such a prediction as correct.
@@ -119,7 +124,10 @@ def score(
         if judge is None:
             raise ValueError("MSQA is scored by LLM-Match: pass a judge")
         # MSR3D grades against the first ground-truth answer.
-        items = [llm_match.Item(r.question, p, r.answers[0], r.type) for p, r in pairs]
+        items = [
+            llm_match.Item(r.question, p, r.answers[0], r.type)
+            for p, (_, r) in zip(texts, pairs, strict=True)
+        ]
         metrics |= {
             "protocol": "llm-match",
             "em_protocol": protocol,
@@ -137,6 +145,7 @@ def score(
         "n": len(pairs),
         "unanswered": len(refs) - len(pairs),
         "empty_predictions": sum(not clean(p).strip() for p in texts),
+        "capped_predictions": sum(len(p) > MAX_PREDICTION_CHARS for p, _ in pairs),
         "bad_lines": len(preds.bad_lines),
         "bad_line_numbers": preds.bad_lines,
     }

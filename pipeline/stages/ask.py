@@ -22,6 +22,7 @@ from pipeline.core.errors import InputError
 from pipeline.vlm.answerer import Answerer
 from pipeline.vlm.prompting import (
     VisualSources,
+    check_rows,
     decoded_codes,
     gaussians_path,
     question_embeddings,
@@ -82,6 +83,7 @@ def region_rows(sources: VisualSources, scene: str, region: Region) -> np.ndarra
         raise InputError(chosen.path, "the frames baseline has no 3D positions to restrict")
     path = gaussians_path(sources.gaussians_dir, scene)
     fields = read_parquet(path, ["means", "opacities"])
+    check_rows(chosen.path, chosen.ids, len(fields["means"]))
     inside = region.contains(fields["means"])
     if not inside.any():
         raise InputError(path, "no Gaussians inside the region")

@@ -28,7 +28,7 @@ from pipeline.core.atomic import atomic_path, output_root, prune_stale
 from pipeline.core.distributed import Shard, device_for_rank
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, identity, is_done
-from pipeline.core.progress import StageTimer, console, track
+from pipeline.core.progress import StageTimer, track
 
 STORE_VERSION = 1
 
@@ -63,10 +63,12 @@ def run(
     ae_dir: Path,
     out: Path,
     device: str = "auto",
+    prune: bool = False,
 ) -> list[Path]:
     """Write `<out>/<scene>.zarr` for every token store under `tokens_dir`; returns the written.
 
-    Under `torchrun` rank r of W takes every W-th scene.
+    Under `torchrun` rank r of W takes every W-th scene. Stores in `out` of scenes with no
+    token store are kept, and counted, unless `prune`.
     """
     if params.batch_frames < 1:
         raise InputError("params.yaml", "encode_targets.batch_frames must be at least 1")
@@ -89,9 +91,9 @@ def run(
             )
     written, frames = [], 0
     with output_root(out):
-        if shard.rank == 0:  # `out` persists across DVC runs: drop scenes whose tokens are gone
-            for scene in prune_stale(Path(out), {scene_id(s) for s in all_stores}):
-                console.print(f"removed stale targets {scene}.zarr", highlight=False)
+        if shard.rank == 0:  # `out` persists across DVC runs: scenes whose tokens are gone
+            keep = {scene_id(s) for s in all_stores}
+            prune_stale([Path(out)], keep, (".zarr",), "targets", prune)
         for store in track(stores, "encoding targets"):
             target = Path(out) / store.path.name
             expected = fingerprint(

@@ -9,7 +9,7 @@ view-independent SH DC term, SH_C0 * sh_dc + 0.5 clipped to [0, 1].
 
 Per scene atomic and resumable: a scene whose Parquet (written after its PLY) and preview
 carry the expected fingerprints is skipped. Under `torchrun`, rank r of W takes
-scenes[r::W]; rank 0 removes the files of scenes whose views are gone.
+scenes[r::W]; with `--prune`, rank 0 removes the files of scenes whose views are gone.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from pipeline.core.atomic import output_root, prune_stale
 from pipeline.core.distributed import Shard, device_for_rank
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, is_done
-from pipeline.core.progress import StageTimer, console, track
+from pipeline.core.progress import StageTimer, track
 from pipeline.core.torch_setup import set_torch_threads
 from pipeline.freesplat import gaussian_head
 from pipeline.freesplat.data import context_indices
@@ -122,9 +122,11 @@ def run(
     device: str = "auto",
     only_scene: str | None = None,
     shard: Shard | None = None,
+    prune: bool = False,
 ) -> list[Path]:
     """`<out>/<scene>.parquet` + `.ply` and `<previews_dir>/<scene>.png` for this rank's
-    scenes; returns the Parquet files written."""
+    scenes; returns the Parquet files written. Files of scenes absent from `views_dir` are
+    kept, and counted, unless `prune`."""
     if params.preview_views < 1 or params.preview_scale < 1:
         raise InputError("params.yaml", "export_gaussians.preview_* must be at least 1")
     shard = shard or Shard.from_env()
@@ -139,13 +141,7 @@ def run(
     with output_root(out), output_root(previews_dir):
         if shard.rank == 0 and only_scene is None:
             keep = {s.stem for s in stores}
-            for scene in sorted(
-                {
-                    *prune_stale(out, keep, OUTPUT_SUFFIXES),
-                    *prune_stale(previews_dir, keep, OUTPUT_SUFFIXES),
-                }
-            ):
-                console.print(f"removed the stale export of {scene}", highlight=False)
+            prune_stale([out, previews_dir], keep, OUTPUT_SUFFIXES, "exports", prune)
         for path in track(mine, "exporting Gaussians"):
             scene = path.stem
             views = read_views(path)

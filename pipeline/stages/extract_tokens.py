@@ -26,7 +26,7 @@ from pipeline.core.atomic import atomic_path, output_root, prune_stale
 from pipeline.core.distributed import Shard, device_for_rank
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import fingerprint, identity, is_done
-from pipeline.core.progress import StageTimer, console, track
+from pipeline.core.progress import StageTimer, track
 from pipeline.vlm.checkpoints import check_checkpoint, model_identity, resolve_dtype
 from pipeline.vlm.model import VLM
 
@@ -97,8 +97,11 @@ def run(
     device: str = "auto",
     only_scene: str | None = None,
     shard: Shard | None = None,
+    prune: bool = False,
 ) -> list[Path]:
-    """Token stores `<out>/<scene>.zarr` for this rank's scenes; returns the ones written."""
+    """Token stores `<out>/<scene>.zarr` for this rank's scenes; returns the ones written.
+
+    Stores in `out` of scenes absent from `views_dir` are kept, and counted, unless `prune`."""
     if params.codec not in CODECS:
         raise InputError("params.yaml [extract_tokens]", f"codec must be one of {CODECS}")
     if params.batch_size < 1:
@@ -116,8 +119,7 @@ def run(
     written, skipped, frames, nonfinite = [], 0, 0, 0
     with output_root(out):
         if shard.rank == 0 and only_scene is None:
-            for scene in prune_stale(out, {s.stem for s in stores}):
-                console.print(f"removed stale token store {scene}.zarr", highlight=False)
+            prune_stale([out], {s.stem for s in stores}, (".zarr",), "token stores", prune)
         for views_path in track(mine, "extracting tokens"):
             scene = views_path.stem
             views = open_views(views_path)

@@ -22,6 +22,7 @@ import torch
 
 from pipeline.artifacts.gaussians import read_parquet
 from pipeline.artifacts.qa import Question
+from pipeline.artifacts.scene_files import scene_path
 from pipeline.artifacts.selected import FRAMES, Selected, read_selected
 from pipeline.artifacts.tokens import TOKENS_PER_BLOCK, open_tokens
 from pipeline.core.errors import InputError
@@ -94,21 +95,33 @@ def pad_right(
 
 def gaussians_path(gaussians_dir: Path, scene: str) -> Path:
     """`<gaussians_dir>/<scene>.parquet`; a clear error when the scene was never processed."""
-    path = Path(gaussians_dir) / f"{scene}.parquet"
+    path = scene_path(gaussians_dir, scene, ".parquet")
     if not path.is_file():
         raise InputError(path, f"scene {scene} has no processed Gaussians (run export-gaussians)")
     return path
 
 
+def check_rows(where: Path, rows: np.ndarray, n: int) -> None:
+    """Selected Gaussian rows lie in [0, n): ids of another scene's Gaussians are an error."""
+    if len(rows) and (rows.min() < 0 or rows.max() >= n):
+        bad = rows.min() if rows.min() < 0 else rows.max()
+        raise InputError(where, f"selected ids reach row {bad} of {n} Gaussians")
+
+
 def decoded_codes(
     path: Path, rows: np.ndarray, decode: Decode, device: torch.device
 ) -> torch.Tensor:
-    """The codes of Gaussians `rows` (in that order) decoded to tokens [len(rows), D]."""
+    """The codes of Gaussians `rows` (in that order) decoded to tokens [len(rows), D].
+
+    A non-finite code would turn the LLM's input into NaN (an empty answer): an error."""
     codes = read_parquet(path, ["codes"])["codes"]
-    if len(rows) and (rows.min() < 0 or rows.max() >= len(codes)):
-        raise InputError(path, f"selected ids reach row {rows.max()} of {len(codes)} Gaussians")
+    check_rows(path, rows, len(codes))
+    used = codes[rows]
+    bad = int((~np.isfinite(used)).any(axis=1).sum())
+    if bad:
+        raise InputError(path, f"{bad} of the {len(rows)} codes used are not finite (NaN or inf)")
     with torch.no_grad():  # not inference_mode: fine-tuning builds on these tensors
-        return decode(torch.from_numpy(codes[rows]).to(device)).float()
+        return decode(torch.from_numpy(used).to(device)).float()
 
 
 def frame_tokens(store_path: Path, ids: np.ndarray, dim: int) -> torch.Tensor:

@@ -123,7 +123,9 @@ def test_shards_and_stale_scenes(tmp_path, inputs):
     assert [p.name for p in written] == [f"{SCENES[1]}.parquet"]
     fewer = tmp_path / "views"
     shutil.copytree(views / f"{SCENES[0]}.zarr", fewer / f"{SCENES[0]}.zarr")
-    export(tmp_path, (fewer, splat))
+    export(tmp_path, (fewer, splat))  # without prune, the other scene's files are kept
+    assert len(list((tmp_path / "gaussians").iterdir())) == 4
+    export(tmp_path, (fewer, splat), prune=True)
     assert sorted(p.name for p in (tmp_path / "gaussians").iterdir()) == [
         f"{SCENES[0]}.parquet",
         f"{SCENES[0]}.ply",

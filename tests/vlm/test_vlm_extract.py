@@ -127,13 +127,15 @@ def test_scenes_are_sharded_by_rank(
     assert [p.stem for p in zero] == ["scene0000_00", "scene0002_00"]
 
 
-def test_stale_stores_are_pruned(tiny_dir: Path, views_dir: Path, tmp_path: Path):
+def test_stale_stores_are_kept_unless_pruned(tiny_dir: Path, views_dir: Path, tmp_path: Path):
     out = tmp_path / "tokens"
     stage.run(params(tiny_dir), views_dir, out, device="cpu")
     import shutil
 
     shutil.rmtree(views_dir / "scene0001_00.zarr")
     assert stage.run(params(tiny_dir), views_dir, out, device="cpu") == []
+    assert sorted(p.name for p in out.iterdir()) == ["scene0000_00.zarr", "scene0001_00.zarr"]
+    assert stage.run(params(tiny_dir), views_dir, out, device="cpu", prune=True) == []
     assert sorted(p.name for p in out.iterdir()) == ["scene0000_00.zarr"]
 
 
