@@ -104,11 +104,12 @@ def output_lock(final: Path) -> Iterator[None]:
 
 
 def settle_async_writes() -> None:
-    """Wait until zarr's background I/O loop has no tasks left.
+    """Wait for the tasks now on zarr's background I/O loop to end.
 
-    zarr v3 writes an array's chunks as concurrent tasks on its own event loop; when one
-    fails (ENOSPC, say) the call raises at once while the others are still writing, and they
-    would recreate a temporary folder after its removal. Nothing to do if zarr is not loaded.
+    zarr v3 writes an array's chunks as concurrent tasks on its own event loop (one
+    `asyncio.gather`); when one fails (ENOSPC, say) the call raises at once while the others
+    are still writing, and they would recreate a temporary folder after its removal. A call
+    that succeeded has no task left. Nothing to do if zarr is not loaded.
     """
     sync = sys.modules.get("zarr.core.sync")
     loop = getattr(sync, "loop", [None])[0]
@@ -117,7 +118,7 @@ def settle_async_writes() -> None:
 
     async def others_done() -> None:
         me = asyncio.current_task()
-        while pending := [t for t in asyncio.all_tasks() if t is not me and not t.done()]:
+        if pending := [t for t in asyncio.all_tasks() if t is not me and not t.done()]:
             await asyncio.wait(pending)
 
     asyncio.run_coroutine_threadsafe(others_done(), loop).result()
@@ -148,7 +149,6 @@ def atomic_path(final: Path | str) -> Iterator[Path]:
         tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}")
         try:
             yield tmp
-            settle_async_writes()
         except BaseException as err:
             settle_async_writes()
             _remove(tmp)

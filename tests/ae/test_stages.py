@@ -133,13 +133,16 @@ def test_encode_targets_writes_unit_codes_for_every_frame(trained: Path):
     assert not [p for p in (trained / "targets").iterdir() if p.name.startswith(".")]
 
 
-def test_encode_targets_drops_scenes_whose_tokens_are_gone(trained: Path, tmp_path: Path):
+def test_encode_targets_prunes_scenes_whose_tokens_are_gone(trained: Path, tmp_path: Path):
     tokens = tmp_path / "tokens"
     shutil.copytree(trained / "tokens" / "scene0001_00.zarr", tokens / "scene0001_00.zarr")
     shutil.copytree(trained / "tokens" / "scene0003_00.zarr", tokens / "scene0003_00.zarr")
     encode_targets(EncodeTargetsParams(), tokens, trained / "ae", tmp_path / "targets")
     shutil.rmtree(tokens / "scene0003_00.zarr")
-    assert encode_targets(EncodeTargetsParams(), tokens, trained / "ae", tmp_path / "targets") == []
+    again = encode_targets(
+        EncodeTargetsParams(), tokens, trained / "ae", tmp_path / "targets", prune=True
+    )
+    assert again == []
     assert [p.name for p in (tmp_path / "targets").iterdir()] == ["scene0001_00.zarr"]
 
 
