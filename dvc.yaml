@@ -89,7 +89,7 @@ stages:
           cache: false
 
   encode-targets:
-    cmd: splattalk encode-targets --tokens data/tokens --ae data/ae --out data/targets
+    cmd: splattalk encode-targets --tokens data/tokens --ae data/ae --out data/targets --prune
     deps:
       - data/tokens
       - data/ae/model.safetensors
@@ -137,7 +137,7 @@ stages:
   export-gaussians:
     cmd: >-
       splattalk export-gaussians --views data/views --splat data/splat --out data/gaussians
-      --previews reports/previews
+      --previews reports/previews --prune
     deps:
       - data/views
       - data/splat
@@ -198,6 +198,7 @@ stages:
       - pipeline/stages/finetune.py
       - pipeline/artifacts/gaussians.py
       - pipeline/artifacts/qa.py
+      - pipeline/artifacts/scene_files.py
       - pipeline/artifacts/selected.py
       - pipeline/artifacts/tables.py
       - pipeline/artifacts/tokens.py
@@ -231,6 +232,7 @@ stages:
       - pipeline/stages/answer.py
       - pipeline/artifacts/gaussians.py
       - pipeline/artifacts/qa.py
+      - pipeline/artifacts/scene_files.py
       - pipeline/artifacts/selected.py
       - pipeline/artifacts/tables.py
       - pipeline/artifacts/tokens.py
