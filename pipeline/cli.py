@@ -35,20 +35,26 @@ ParamsOption = Annotated[
     Path, typer.Option("--params", help="params file; the command reads its own section")
 ]
 DeviceOption = Annotated[
-    str, typer.Option("--device", help="auto (CUDA when present) | cpu | cuda")
+    str, typer.Option("--device", help="auto (CUDA when present) | cpu | cuda | cuda:N")
 ]
-SeedOption = Annotated[
-    int | None, typer.Option("--seed", help="override the seed of this stage's params section")
+SeedOption = Annotated[  # text, checked with the params section (a bad one is a one-line error)
+    str | None,
+    typer.Option("--seed", metavar="INTEGER", help="override the seed of this stage's params"),
 ]
 
 
 def stage_command(name: str) -> Callable[[F], F]:
-    """Register a stage command whose `InputError`s print as one line and exit with status 2."""
+    """Register a stage command whose `InputError`s print as one line and exit with status 2;
+    its `--device`, when it has one, is checked before anything runs."""
 
     def decorate(fn: F) -> F:
         @functools.wraps(fn)
         def wrapper(*args, **kwargs):
             try:
+                if "device" in kwargs:
+                    from pipeline.core.distributed import resolve_device
+
+                    resolve_device(kwargs["device"])
                 return fn(*args, **kwargs)
             except InputError as err:
                 typer.echo(f"splattalk {name}: error: {err}", err=True)
@@ -76,9 +82,7 @@ def synth_command(
     from pipeline.core.params import load_section
     from pipeline.stages import synth
 
-    params = load_section(synth.SynthParams, "synth", params_file)
-    if seed is not None:
-        params.seed = seed
+    params = load_section(synth.SynthParams, "synth", params_file, {"seed": seed})
     synth.run(params, scenes_out, qa_out, splits_out)
 
 
@@ -100,9 +104,9 @@ def sample_frames_command(
     from pipeline.core.params import load_section
     from pipeline.stages import sample_frames
 
-    params = load_section(sample_frames.SampleFramesParams, "sample_frames", params_file)
-    if seed is not None:
-        params.seed = seed
+    params = load_section(
+        sample_frames.SampleFramesParams, "sample_frames", params_file, {"seed": seed}
+    )
     sample_frames.run(params, scenes_root, out, only_scene=scene)
 
 
@@ -121,9 +125,7 @@ def make_tiny_vlm_command(
     from pipeline.core.params import load_section
     from pipeline.stages import make_tiny_vlm
 
-    params = load_section(make_tiny_vlm.TinyVLMParams, "make_tiny_vlm", params_file)
-    if seed is not None:
-        params.seed = seed
+    params = load_section(make_tiny_vlm.TinyVLMParams, "make_tiny_vlm", params_file, {"seed": seed})
     make_tiny_vlm.run(params, corpus, out)
 
 
@@ -146,9 +148,9 @@ def extract_tokens_command(
     from pipeline.core.params import load_section
     from pipeline.stages import extract_tokens
 
-    params = load_section(extract_tokens.ExtractTokensParams, "extract_tokens", params_file)
-    if model is not None:
-        params.model = model
+    params = load_section(
+        extract_tokens.ExtractTokensParams, "extract_tokens", params_file, {"model": model}
+    )
     extract_tokens.run(params, views, out, device=device, only_scene=scene)
 
 
@@ -174,9 +176,7 @@ def train_ae_command(
     from pipeline.core.params import load_section
     from pipeline.stages import train_ae
 
-    params = load_section(train_ae.TrainAEParams, "train_ae", params_file)
-    if seed is not None:
-        params.seed = seed
+    params = load_section(train_ae.TrainAEParams, "train_ae", params_file, {"seed": seed})
     train_ae.run(params, tokens, out, split_file=split, live_dir=live, device=device)
 
 
@@ -230,9 +230,7 @@ def train_splat_command(
     from pipeline.core.params import load_section
     from pipeline.stages import train_splat
 
-    params = load_section(train_splat.TrainSplatParams, "train_splat", params_file)
-    if seed is not None:
-        params.seed = seed
+    params = load_section(train_splat.TrainSplatParams, "train_splat", params_file, {"seed": seed})
     try:
         train_splat.run(params, views, targets, out, checkpoints, metrics, live, device=device)
     except train_splat.NonFiniteLoss as err:
@@ -274,11 +272,8 @@ def score_command(
     from pipeline.core.params import load_section
     from pipeline.stages import score
 
-    params = load_section(score.ScoreParams, "score", params_file)
     overrides = {"prediction_field": prediction_field, "protocol": protocol, "judge": judge}
-    for name, value in overrides.items():
-        if value is not None:
-            setattr(params, name, value)
+    params = load_section(score.ScoreParams, "score", params_file, overrides)
     score.run(params, dataset, predictions, annotations, out, skip_bad_lines, device)
 
 
@@ -336,10 +331,10 @@ def select_tokens_command(
     from pipeline.core.params import load_section
     from pipeline.stages import select_tokens
 
-    params = load_section(select_tokens.SelectTokensParams, "select_tokens", params_file)
-    if seed is not None:
-        params.seed = seed
-    sampler = sampler or read_sampler(params_file)
+    params = load_section(
+        select_tokens.SelectTokensParams, "select_tokens", params_file, {"seed": seed}
+    )
+    sampler = read_sampler(params_file, sampler)
     select_tokens.run(params, sampler, gaussians, tokens, ae, out, device=device, only_scene=scene)
 
 
@@ -405,9 +400,7 @@ def finetune_command(
     from pipeline.vlm.lora import LoraParams
     from pipeline.vlm.prompting import SceneInputs
 
-    lora = load_section(LoraParams, "lora", params_file)
-    if seed is not None:
-        lora.seed = seed
+    lora = load_section(LoraParams, "lora", params_file, {"seed": seed})
     params = load_section(AnswerParams, "answer", params_file)
     inputs = SceneInputs(selected, gaussians, ae, tokens)
     finetune.run(lora, params, qa, inputs, out, device=device)

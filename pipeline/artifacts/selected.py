@@ -18,7 +18,7 @@ import pyarrow.parquet as pq
 
 from pipeline.artifacts.tokens import TOKENS_PER_BLOCK
 from pipeline.core.errors import InputError
-from pipeline.core.params import read_yaml
+from pipeline.core.params import load_top_level, param
 
 SAMPLERS = ("entropy", "fps", "random", "density", "frames")  # the `sampler` metadata values
 DEFAULT_SAMPLER = "entropy"  # the paper's
@@ -72,8 +72,15 @@ def read_selected(path: Path) -> Selected:
     return Selected(path, ids, meta["sampler"], n_blocks)
 
 
-def read_sampler(params_file: Path) -> str:
-    """The top-level `sampler` of the params file; entropy (the paper's) if it has none."""
-    if not Path(params_file).exists():
-        return DEFAULT_SAMPLER
-    return str(read_yaml(Path(params_file)).get("sampler", DEFAULT_SAMPLER))
+@dataclasses.dataclass
+class SamplerParam:
+    """The top-level `sampler` key of params.yaml."""
+
+    sampler: str = param(DEFAULT_SAMPLER, choices=SAMPLERS)
+
+
+def read_sampler(params_file: Path, override: str | None = None) -> str:
+    """The top-level `sampler` of the params file, checked (entropy, the paper's, if it has
+    none), or the CLI's `--sampler` `override`, checked the same way."""
+    overrides = {"sampler": override}
+    return load_top_level(SamplerParam, Path(params_file), overrides).sampler

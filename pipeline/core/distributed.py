@@ -11,10 +11,14 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import re
 from collections.abc import Iterator
 
 import torch
 import torch.distributed as dist
+
+from pipeline.core.errors import InputError
+from pipeline.core.params import shown
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,12 +38,21 @@ class Shard:
 
 
 def resolve_device(device: str) -> torch.device:
-    """`auto` picks CUDA when present, else CPU; `cuda` without a GPU is an error."""
+    """`--device` as a torch device: `auto` (CUDA when present, else CPU), `cpu`, `cuda` or
+    `cuda:N`; another name, or CUDA that is not there, is a one-line `InputError`."""
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError("--device cuda was asked for but no CUDA device is available")
-    return torch.device(device)
+    if device == "cpu":
+        return torch.device("cpu")
+    if not re.fullmatch(r"cuda(:\d+)?", device):
+        raise InputError("--device", f"must be auto, cpu, cuda or cuda:N, not {shown(device)}")
+    count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+    if count == 0:
+        raise InputError("--device", f"{device} was asked for but no CUDA device is available")
+    resolved = torch.device(device)
+    if resolved.index is not None and resolved.index >= count:
+        raise InputError("--device", f"{device} was asked for but there are {count} CUDA devices")
+    return resolved
 
 
 def device_for_rank(device: str) -> torch.device:

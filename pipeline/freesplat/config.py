@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from pipeline.core.params import from_mapping
+from pipeline.core.params import from_mapping, param
 
 
 @dataclasses.dataclass
@@ -19,26 +19,26 @@ class FreeSplatConfig:
     # encoder.py: timm backbone (features_only, strides 2..32) + full-resolution RGB skip
     backbone: str = "tf_efficientnetv2_s.in21k_ft_in1k"  # ImageNet-21k weights, as released
     pretrained: bool = True
-    latent_dim: int = 64  # Gaussian latent f (and the RGB skip conv's width)
+    latent_dim: int = param(64, ge=1)  # Gaussian latent f (and the RGB skip conv's width)
     # cost_volume.py: plane sweep at 1/4 resolution
-    num_views: int = 16  # k nearest views (itself included) -> k - 1 sources
-    num_planes: int = 128  # uniform in inverse depth between near and far
-    near: float = 0.5  # metres
+    num_views: int = param(16, ge=2)  # k nearest views (itself included) -> k - 1 sources
+    num_planes: int = param(128, ge=2)  # uniform in inverse depth between near and far
+    near: float = param(0.5, gt=0)  # metres
     far: float = 15.0
-    matching_hidden: int = 32  # MLP (C + 1) -> hidden -> hidden -> 1 per plane
+    matching_hidden: int = param(32, ge=1)  # MLP (C + 1) -> hidden -> hidden -> 1 per plane
     # depth.py: cost-volume encoder (1/4..1/32) and U-Net decoder (1/16..1/2)
-    cv_channels: tuple[int, ...] = (64, 128, 256, 384)
-    decoder_channels: tuple[int, ...] = (256, 128, 64, 64)
-    depth_candidates: int = 128  # log-spaced between near and far
+    cv_channels: tuple[int, ...] = param((64, 128, 256, 384), ge=1, min_len=4, max_len=4)
+    decoder_channels: tuple[int, ...] = param((256, 128, 64, 64), ge=1, min_len=4, max_len=4)
+    depth_candidates: int = param(128, ge=2)  # log-spaced between near and far
     # fusion.py: pixel-wise triplet fusion
-    fusion_rel_threshold: float = 0.05  # fuse when |z - depth| < max(rel * depth, abs)
-    fusion_abs_threshold: float = 0.1  # metres
-    pe_octaves: int = 6  # positional encoding of the two weights, 2^0 .. 2^5
+    fusion_rel_threshold: float = param(0.05, ge=0)  # fuse when |z - depth| < max(rel * d, abs)
+    fusion_abs_threshold: float = param(0.1, ge=0)  # metres
+    pe_octaves: int = param(6, ge=1)  # positional encoding of the two weights, 2^0 .. 2^5
     # gaussian_head.py
-    sh_degree: int = 2
-    code_dim: int = 256  # C of the language code (set from the targets store)
-    scale_min: float = 0.5  # scale = (min + range * sigmoid) * depth * 0.1 * (1/fx + 1/fy)
-    scale_range: float = 14.5
+    sh_degree: int = param(2, ge=0, le=2)  # render.sh_basis goes up to degree 2
+    code_dim: int = param(256, ge=1)  # C of the language code (set from the targets store)
+    scale_min: float = param(0.5, gt=0)  # scale = (min + range * sigmoid) * depth * 0.1 * ...
+    scale_range: float = param(14.5, ge=0)
     # SH DC = head output + RGB2SH(colour of the Gaussian's pixel): colours start at the
     # frames' colours instead of grey. False is the released head (colours start grey).
     color_from_pixels: bool = False
@@ -46,8 +46,9 @@ class FreeSplatConfig:
     def __post_init__(self) -> None:
         self.cv_channels = tuple(self.cv_channels)
         self.decoder_channels = tuple(self.decoder_channels)
-        if len(self.cv_channels) != 4 or len(self.decoder_channels) != 4:
-            raise ValueError("cv_channels and decoder_channels need four widths each")
+
+    def relations(self) -> list[tuple[bool, str]]:
+        return [(self.far > self.near, f"far must be > near ({self.near:g}), not {self.far:g}")]
 
     def to_dict(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in vars(self).items()}

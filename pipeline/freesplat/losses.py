@@ -10,16 +10,20 @@ import lpips
 import torch
 from torch import Tensor, nn
 
+from pipeline.core.params import param
+
 # torchvision's ImageNet weights that lpips loads for its backbone, by net name.
 BACKBONE_WEIGHTS = {"alex": "alexnet-owt-7be5be79.pth", "vgg": "vgg16-397923af.pth"}
 
 
 @dataclasses.dataclass
 class LossWeights:
-    rgb: float = 1.0
-    lpips: float = 0.05
-    code_mse: float = 1.0
-    code_cosine: float = 1.0
+    """The weight of each loss term (the `train_splat.loss` section)."""
+
+    rgb: float = param(1.0, ge=0)
+    lpips: float = param(0.05, ge=0)
+    code_mse: float = param(1.0, ge=0)
+    code_cosine: float = param(1.0, ge=0)
 
 
 def backbone_available(net: str) -> bool:

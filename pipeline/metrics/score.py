@@ -20,10 +20,12 @@ from typing import Any
 
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
+from pipeline.core.params import param
 from pipeline.metrics import captions, llm_match
 from pipeline.metrics.cleaning import CLEANERS
 from pipeline.metrics.matching import MATCHERS
 from pipeline.metrics.readers import READERS, Predictions, Reference, read_predictions
+from pipeline.vlm.checkpoints import DTYPES
 
 DATASETS = tuple(READERS)
 PROTOCOLS = tuple(CLEANERS)
@@ -34,12 +36,12 @@ PTB_PROTOCOLS = {"chatscene", "scanqa"}  # LEO scores the cleaned strings untoke
 class ScoreParams:
     """The `score` section of params.yaml (the judge is used for MSQA only)."""
 
-    protocol: str = "leo"  # leo | chatscene | scanqa
+    protocol: str = param("leo", choices=PROTOCOLS)  # leo | chatscene | scanqa
     prediction_field: str = "prediction"
     judge: str = "data/models/tiny-llava-ov"  # paper: a strong instruction-tuned LLM
     judge_revision: str | None = None  # pin a commit sha when judge is a hub id
-    judge_dtype: str = "auto"  # bf16 on CUDA, float32 on CPU
-    judge_max_new_tokens: int = 16
+    judge_dtype: str = param("auto", choices=DTYPES)  # bf16 on CUDA, float32 on CPU
+    judge_max_new_tokens: int = param(16, ge=1)
 
 
 def _join(

@@ -26,6 +26,7 @@ from typing import Any
 from pipeline.artifacts.selected import SAMPLERS
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
+from pipeline.core.params import check, param
 from pipeline.core.progress import StageTimer, console
 from pipeline.metrics import tables
 
@@ -44,9 +45,9 @@ CHART_COLUMNS = ("ScanQA EM@1-R", "SQA3D EM@1-R", "MSR3D LLM-Match")
 class AblateParams:
     """The `ablate` section of params.yaml: the two grids and the queue's parallelism."""
 
-    samplers: list[str] = dataclasses.field(default_factory=lambda: list(SAMPLERS))
-    blocks: list[int] = dataclasses.field(default_factory=lambda: [1, 44])  # paper Table 4
-    jobs: int = 1  # queued experiments run at once (`dvc exp run --run-all --jobs`)
+    samplers: list[str] = param(factory=lambda: list(SAMPLERS), choices=SAMPLERS)
+    blocks: list[int] = param(factory=lambda: [1, 44], ge=1)  # paper Table 4
+    jobs: int = param(1, ge=1)  # queued experiments run at once (`dvc exp run --jobs`)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,14 +69,7 @@ class Variant:
 
 def variants(params: AblateParams) -> list[Variant]:
     """The sampler grid, then the token-count grid; unknown samplers or block counts are errors."""
-    unknown = sorted(set(params.samplers) - set(SAMPLERS))
-    if unknown:
-        raise InputError(
-            "params.yaml [ablate]",
-            f"unknown sampler(s) {', '.join(unknown)}; known: {', '.join(SAMPLERS)}",
-        )
-    if any(int(b) < 1 for b in params.blocks) or params.jobs < 1:
-        raise InputError("params.yaml [ablate]", "blocks and jobs must be at least 1")
+    check(params, "ablate params")
     return [Variant("sampler", s, "sampler") for s in params.samplers] + [
         Variant("blocks", str(int(b)), "select_tokens.n_blocks") for b in params.blocks
     ]

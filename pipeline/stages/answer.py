@@ -22,8 +22,9 @@ from pipeline.artifacts.qa import Question, read_dataset
 from pipeline.core.atomic import atomic_path, output_root
 from pipeline.core.distributed import Shard, barrier, process_group
 from pipeline.core.fingerprint import file_sha256, fingerprint, is_done, read_stamp, write_sidecar
+from pipeline.core.params import check
 from pipeline.core.progress import StageTimer, track
-from pipeline.vlm.answerer import Answerer, AnswerParams, check_params, load_answerer
+from pipeline.vlm.answerer import Answerer, AnswerParams, load_answerer
 from pipeline.vlm.checkpoints import check_checkpoint, model_identity
 from pipeline.vlm.prompting import SceneInputs
 
@@ -116,7 +117,7 @@ def run(
     shard: Shard | None = None,
 ) -> list[Path]:
     """`<out>/<dataset>.jsonl` for each of `params.datasets`; returns the files rank 0 wrote."""
-    check_params(params)
+    check(params, "answer params")
     shard = shard or Shard.from_env()
     out = Path(out)
     timer = StageTimer(f"answer[{shard.rank}/{shard.world}]", "questions")

@@ -28,6 +28,7 @@ from pipeline.core.atomic import atomic_path, output_root, prune_stale
 from pipeline.core.distributed import Shard, device_for_rank
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, identity, is_done
+from pipeline.core.params import check, param
 from pipeline.core.progress import StageTimer, console, track
 
 STORE_VERSION = 1
@@ -37,7 +38,7 @@ STORE_VERSION = 1
 class EncodeTargetsParams:
     """`encode_targets` section of params.yaml."""
 
-    batch_frames: int = 16  # frames encoded per forward pass (16 x 729 tokens)
+    batch_frames: int = param(16, ge=1)  # frames encoded per forward pass (16 x 729 tokens)
 
 
 @torch.no_grad()
@@ -68,8 +69,7 @@ def run(
 
     Under `torchrun` rank r of W takes every W-th scene.
     """
-    if params.batch_frames < 1:
-        raise InputError("params.yaml", "encode_targets.batch_frames must be at least 1")
+    check(params, "encode_targets params")
     shard = Shard.from_env()
     timer = StageTimer(f"encode-targets[{shard.rank}/{shard.world}]", "frames")
     model = load_autoencoder(ae_dir, device_for_rank(device))

@@ -22,6 +22,7 @@ from pipeline.artifacts.gaussians import read_metadata
 from pipeline.artifacts.qa import Benchmarks
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
+from pipeline.core.params import check
 from pipeline.core.progress import StageTimer, console
 from pipeline.metrics import score, tables
 
@@ -63,6 +64,7 @@ def run(
     device: str = "auto",
 ) -> dict[str, dict[str, Any]]:
     """Score each of `benchmarks.datasets`; write `metrics_out/<dataset>.json` and `tables_out`."""
+    check(params, "score params")
     timer = StageTimer("evaluate", "questions")
     judge = score.lazy_judge(params, device)
     results: dict[str, dict[str, Any]] = {}

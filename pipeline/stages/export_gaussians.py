@@ -27,6 +27,7 @@ from pipeline.core.atomic import output_root, prune_stale
 from pipeline.core.distributed import Shard, device_for_rank
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, is_done
+from pipeline.core.params import check, param
 from pipeline.core.progress import StageTimer, console, track
 from pipeline.core.torch_setup import set_torch_threads
 from pipeline.freesplat import gaussian_head
@@ -44,9 +45,9 @@ class ExportGaussiansParams:
     """The `export_gaussians` section of params.yaml (only the previews are tunable: the
     model always takes all of a scene's views as context, as the paper does)."""
 
-    preview_views: int = 3  # rows of the preview, uniform over the scene's frames
-    preview_scale: int = 4  # nearest-neighbour upscaling of each panel (32 x 32 -> 128 x 128)
-    threads: int = 0  # torch intra-op threads, 0 = torch's default; the demo runs best on 1
+    preview_views: int = param(3, ge=1)  # rows of the preview, uniform over the scene's frames
+    preview_scale: int = param(4, ge=1)  # nearest-neighbour upscaling of each panel (32 -> 128)
+    threads: int = param(0, ge=0)  # torch intra-op threads, 0 = torch's default; demo: 1
 
 
 def load_splat_model(folder: Path, device: torch.device) -> tuple[FreeSplat, str]:
@@ -125,8 +126,7 @@ def run(
 ) -> list[Path]:
     """`<out>/<scene>.parquet` + `.ply` and `<previews_dir>/<scene>.png` for this rank's
     scenes; returns the Parquet files written."""
-    if params.preview_views < 1 or params.preview_scale < 1:
-        raise InputError("params.yaml", "export_gaussians.preview_* must be at least 1")
+    check(params, "export_gaussians params")
     shard = shard or Shard.from_env()
     out, previews_dir = Path(out), Path(previews_dir)
     stores = list(scene_paths(views_dir, ".zarr", "views store", only_scene).values())

@@ -26,8 +26,9 @@ from pipeline.core.atomic import atomic_path, output_root, prune_stale
 from pipeline.core.distributed import Shard, device_for_rank
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import fingerprint, identity, is_done
+from pipeline.core.params import check, param
 from pipeline.core.progress import StageTimer, console, track
-from pipeline.vlm.checkpoints import check_checkpoint, model_identity, resolve_dtype
+from pipeline.vlm.checkpoints import DTYPES, check_checkpoint, model_identity, resolve_dtype
 from pipeline.vlm.model import VLM
 
 
@@ -37,10 +38,14 @@ class ExtractTokensParams:
 
     model: str = "data/models/tiny-llava-ov"  # a local directory or a hub id
     revision: str | None = None  # hub revision (pin a commit sha for exact resume)
-    dtype: str = "auto"  # auto: bf16 on CUDA, float32 on CPU
-    batch_size: int = 16  # frames per forward pass
-    codec: str = "zstd"  # none | zstd | blosc-zstd | blosc-lz4 (docs/tokens.md)
-    level: int = 1  # codec level: Zstd(1) keeps ~1.08x at near-uncompressed speed
+    dtype: str = param("auto", choices=DTYPES)  # auto: bf16 on CUDA, float32 on CPU
+    batch_size: int = param(16, ge=1)  # frames per forward pass
+    codec: str = param("zstd", choices=CODECS)  # none | zstd | blosc-zstd | blosc-lz4
+    level: int = param(1, ge=0, le=22)  # Zstd(1) keeps ~1.08x at near-uncompressed speed
+
+    def relations(self) -> list[tuple[bool, str]]:
+        ok = not self.codec.startswith("blosc") or self.level <= 9
+        return [(ok, f"level must be <= 9 with {self.codec}, not {self.level}")]
 
 
 def _batches(rgb_vlm: zarr.Array, batch_size: int) -> Iterator[tuple[int, np.ndarray]]:
@@ -99,10 +104,7 @@ def run(
     shard: Shard | None = None,
 ) -> list[Path]:
     """Token stores `<out>/<scene>.zarr` for this rank's scenes; returns the ones written."""
-    if params.codec not in CODECS:
-        raise InputError("params.yaml [extract_tokens]", f"codec must be one of {CODECS}")
-    if params.batch_size < 1:
-        raise InputError("params.yaml [extract_tokens]", "batch_size must be at least 1")
+    check(params, "extract_tokens params")
     shard = shard or Shard.from_env()
     views_dir, out = Path(views_dir), Path(out)
     stores = list(scene_paths(views_dir, ".zarr", "views store", only_scene).values())

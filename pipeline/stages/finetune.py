@@ -20,6 +20,7 @@ from pipeline.artifacts.qa import Question, read_dataset
 from pipeline.core.atomic import atomic_path
 from pipeline.core.distributed import device_for_rank
 from pipeline.core.errors import InputError
+from pipeline.core.params import check
 from pipeline.core.progress import StageTimer, console, track
 from pipeline.core.torch_setup import seed_everything
 from pipeline.vlm.answerer import AnswerParams, load_answerer
@@ -45,18 +46,14 @@ def run(
     With `enabled: false` the stage stays in the DAG (DVC has no conditional stages) and writes
     only `out/disabled.json`, so `-S lora.enabled=true` is the one switch that turns LoRA on.
     """
+    check(params, "lora params")
+    check(answer, "answer params")
     if not params.enabled:
         with atomic_path(out) as tmp:
             tmp.mkdir()
             (tmp / "disabled.json").write_text('{"enabled": false}\n')
         console.print("finetune: lora.enabled is false, nothing to train", highlight=False)
         return Path(out)
-    if params.batch_size < 1 or params.epochs < 1:
-        raise InputError("params.yaml [lora]", "batch_size and epochs must be at least 1")
-    if params.schedule not in {"cosine", "constant"}:
-        raise InputError(
-            "params.yaml [lora]", f"schedule must be cosine or constant, not {params.schedule!r}"
-        )
     timer = StageTimer("finetune", "examples")
     train = [
         (dataset, q)

@@ -18,8 +18,8 @@ from pipeline.artifacts.scannet import SceneIndex, open_scene, read_color, read_
 from pipeline.artifacts.scene_files import scene_paths
 from pipeline.artifacts.views import Views, write_views
 from pipeline.core.atomic import atomic_path, output_root
-from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import fingerprint, is_done
+from pipeline.core.params import check, param, seed_param
 from pipeline.core.progress import StageTimer, console, track
 
 STORE_VERSION = 1
@@ -29,11 +29,11 @@ STORE_VERSION = 1
 class SampleFramesParams:
     """`sample_frames` section of params.yaml."""
 
-    count: int = 100  # frames per scene (the paper: 100 context views)
-    seed: int = 0  # random start of the uniform grid, per scene
-    vlm_size: int = 384  # LLaVA-OneVision's SigLIP input (384 x 384)
-    splat_height: int = 32  # the splat model's input (32 x 32 in the paper)
-    splat_width: int = 32
+    count: int = param(100, ge=1)  # frames per scene (the paper: 100 context views)
+    seed: int = seed_param()  # random start of the uniform grid, per scene
+    vlm_size: int = param(384, ge=1)  # LLaVA-OneVision's SigLIP input (384 x 384)
+    splat_height: int = param(32, ge=1)  # the splat model's input (32 x 32 in the paper)
+    splat_width: int = param(32, ge=1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,8 +133,7 @@ def run(
     params: SampleFramesParams, scenes_root: Path, out: Path, only_scene: str | None = None
 ) -> list[Path]:
     """Write `<out>/<scene>.zarr` for every scene under `scenes_root` (or only `only_scene`)."""
-    if params.count < 1:
-        raise InputError("params.yaml", "sample_frames.count must be at least 1")
+    check(params, "sample_frames params")
     timer = StageTimer("sample-frames", "scenes")
     scenes = [
         open_scene(folder, min_frames=params.count)

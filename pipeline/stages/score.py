@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from pipeline.core.params import check
 from pipeline.core.progress import StageTimer
 from pipeline.metrics.score import ScoreParams, lazy_judge, score, summary, write_metrics
 
@@ -23,6 +24,7 @@ def run(
     device: str = "auto",
 ) -> dict[str, Any]:
     """Score, write `out` (JSON) atomically and print the summary line; returns the metrics."""
+    check(params, "score params")
     timer = StageTimer("score", "questions")
     judge = lazy_judge(params, device) if dataset == "msqa" else None
     metrics = score(

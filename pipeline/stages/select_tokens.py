@@ -24,13 +24,14 @@ import torch
 
 from pipeline.artifacts.gaussians import read_metadata, read_parquet, write_table
 from pipeline.artifacts.scene_files import scene_paths
-from pipeline.artifacts.selected import FRAMES, SAMPLERS, selection_table
+from pipeline.artifacts.selected import FRAMES, SamplerParam, selection_table
 from pipeline.artifacts.tokens import TOKENS_PER_BLOCK, open_tokens
 from pipeline.autoencoder.model import WEIGHTS, load_autoencoder
 from pipeline.core.atomic import output_root
 from pipeline.core.distributed import resolve_device
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, identity, is_done
+from pipeline.core.params import check, param, seed_param
 from pipeline.core.progress import StageTimer, track
 from pipeline.selection import samplers
 
@@ -42,23 +43,12 @@ ORDERS = ("score", "spatial")
 class SelectTokensParams:
     """`select_tokens` section of params.yaml (the sampler is the top-level key `sampler`)."""
 
-    n_blocks: int = 44  # blocks of 729 tokens, one per <image> placeholder (paper: 44)
-    order: str = "score"  # score (descending, as the paper) | spatial (Z-order of the centres)
-    seed: int = 0  # fps start, random and density draws; mixed with the scene id
-    chunk: int = 8192  # Gaussians decoded per forward pass (entropy): memory ~ chunk x D
-    fps_height: int = 7  # KD-tree height of fpsample's bucket FPS (docs/selection.md)
-    neighbours: int = 10  # density: mean distance to this many nearest centres
-
-
-def check(params: SelectTokensParams, sampler: str) -> None:
-    """One-line errors for a bad sampler or params section."""
-    if sampler not in SAMPLERS:
-        raise InputError("params.yaml", f"sampler must be one of {', '.join(SAMPLERS)}")
-    if params.order not in ORDERS:
-        raise InputError("params.yaml", f"select_tokens.order must be one of {', '.join(ORDERS)}")
-    for name in ("n_blocks", "chunk", "fps_height", "neighbours"):
-        if getattr(params, name) < 1:
-            raise InputError("params.yaml", f"select_tokens.{name} must be at least 1")
+    n_blocks: int = param(44, ge=1)  # blocks of 729 tokens, one per <image> (paper: 44)
+    order: str = param("score", choices=ORDERS)  # score (descending, as the paper) | spatial
+    seed: int = seed_param()  # fps start, random and density draws; mixed with the scene id
+    chunk: int = param(8192, ge=1)  # Gaussians decoded per forward pass (entropy): ~ chunk x D
+    fps_height: int = param(7, ge=1)  # KD-tree height of fpsample's bucket FPS
+    neighbours: int = param(10, ge=1)  # density: mean distance to this many nearest centres
 
 
 def input_identity(path: Path, code_dim: int | None) -> str:
@@ -123,7 +113,8 @@ def run(
 ) -> list[Path]:
     """Write `<out>/<scene>.parquet` for every scene: Gaussians files under `gaussians_dir`,
     or token stores under `tokens_dir` for `frames`. `ae_dir` is read for `entropy` only."""
-    check(params, sampler)
+    check(params, "select_tokens params")
+    check(SamplerParam(sampler), "the sampler argument")
     timer = StageTimer("select-tokens", "scenes")
     if sampler == FRAMES:
         inputs = scene_paths(tokens_dir, ".zarr", "token store", only_scene)

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.core.atomic import atomic_path
+from pipeline.core.params import check
 from pipeline.core.progress import StageTimer, track
 from pipeline.synth import formats
 from pipeline.synth.files import json_text
@@ -63,7 +64,7 @@ def run(params: SynthParams, scenes_out: Path, qa_out: Path, splits_out: Path) -
 
     `scenes_out` is replaced as a whole, so no scene of an earlier, larger run survives.
     """
-    params.validate()
+    check(params, "synth params")
     timer = StageTimer("synth", "scenes")
     counts = {"train": params.n_train_scenes, "val": params.n_val_scenes}
     indices = {"train": range(counts["train"]),

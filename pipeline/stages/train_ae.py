@@ -33,6 +33,7 @@ from pipeline.autoencoder.model import (
 from pipeline.core.atomic import atomic_path
 from pipeline.core.distributed import process_group, sum_over_ranks
 from pipeline.core.errors import InputError
+from pipeline.core.params import check, param, seed_param
 from pipeline.core.progress import StageTimer, console, track
 from pipeline.core.torch_setup import seed_everything, set_torch_threads
 
@@ -43,32 +44,19 @@ METRICS = "metrics.json"
 class TrainAEParams:
     """`train_ae` section of params.yaml; the defaults are the paper's."""
 
-    encoder_dims: list[int] = dataclasses.field(default_factory=lambda: [2048, 1024, 512, 256])
-    decoder_dims: list[int] = dataclasses.field(default_factory=lambda: [512, 1024, 2048])
-    lr: float = 1e-4
-    weight_decay: float = 0.01  # torch's AdamW default, which the released code keeps
-    batch_size: int = 256  # per rank
-    epochs: int = 100
-    frames_per_scene: int = 20  # random frames per scene (the released code: 20); 0 = all
-    heldout_fraction: float = 0.1  # of the training scenes (the released code: 90/10)
-    buffer_frames: int = 8  # frames whose tokens are shuffled together
-    eval_batch_size: int = 4096
-    read_workers: int = 2  # zarr reader threads
-    threads: int = 0  # torch intra-op threads, 0 = torch's default; small widths run best on 1
-    seed: int = 0
-
-    def check(self) -> None:
-        problems = [
-            (self.epochs >= 1, "epochs must be at least 1"),
-            (self.batch_size >= 2, "batch_size must be at least 2 (BatchNorm)"),
-            (self.frames_per_scene >= 0, "frames_per_scene must be >= 0 (0 = all)"),
-            (0 < self.heldout_fraction < 1, "heldout_fraction must be in (0, 1)"),
-            (self.lr > 0, "lr must be positive"),
-            (self.threads >= 0, "threads must be >= 0 (0 = torch's default)"),
-        ]
-        for ok, problem in problems:
-            if not ok:
-                raise InputError("params.yaml", f"train_ae.{problem}")
+    encoder_dims: list[int] = param(factory=lambda: [2048, 1024, 512, 256], ge=1, min_len=1)
+    decoder_dims: list[int] = param(factory=lambda: [512, 1024, 2048], ge=1)
+    lr: float = param(1e-4, gt=0)
+    weight_decay: float = param(0.01, ge=0)  # torch's AdamW default, kept by the released code
+    batch_size: int = param(256, ge=2)  # per rank; BatchNorm needs two
+    epochs: int = param(100, ge=1)
+    frames_per_scene: int = param(20, ge=0)  # random frames per scene (released: 20); 0 = all
+    heldout_fraction: float = param(0.1, gt=0, lt=1)  # of the training scenes (released: 90/10)
+    buffer_frames: int = param(8, ge=1)  # frames whose tokens are shuffled together
+    eval_batch_size: int = param(4096, ge=1)
+    read_workers: int = param(2, ge=1)  # zarr reader threads
+    threads: int = param(0, ge=0)  # torch intra-op threads, 0 = torch's default
+    seed: int = seed_param()
 
 
 @dataclasses.dataclass
@@ -197,7 +185,7 @@ def run(
     Writes `<out>/model.safetensors`, `<out>/config.json` and `<out>/metrics.json`; returns
     the metrics.
     """
-    params.check()
+    check(params, "train_ae params")
     set_torch_threads(params.threads)
     timer = StageTimer("train-ae", "tokens")
     scene_ids = read_split(split_file) if split_file is not None else None

@@ -31,13 +31,13 @@ from pipeline.core.atomic import atomic_path
 from pipeline.core.distributed import mean_over_ranks, process_group
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint
-from pipeline.core.params import from_mapping
+from pipeline.core.params import check, from_mapping, param, seed_param
 from pipeline.core.progress import StageTimer, console, track
 from pipeline.core.torch_setup import seed_everything, set_torch_threads
 from pipeline.freesplat.checkpoint import latest_state, load_checkpoint, save_checkpoint
 from pipeline.freesplat.config import FreeSplatConfig
 from pipeline.freesplat.data import Batch, Scene, context_indices, load_scenes, sample_batch
-from pipeline.freesplat.losses import LossWeights, SplatLoss
+from pipeline.freesplat.losses import BACKBONE_WEIGHTS, LossWeights, SplatLoss
 from pipeline.freesplat.model import FreeSplat, save_model
 from pipeline.freesplat.render import render
 
@@ -50,40 +50,32 @@ class NonFiniteLoss(RuntimeError):
 class TrainSplatParams:
     """`train_splat` section of params.yaml; the defaults are the paper's."""
 
-    steps: int = 300_001  # released max_steps; the tested SplatTalk checkpoint is ~45k
-    context_views: int = 100
-    target_views: int = 100
-    lr: float = 1e-4
-    pct_start: float = 0.001  # one-cycle warm-up fraction
-    grad_clip: float = 0.01  # max gradient norm, as released
-    lpips_net: str = "vgg"  # FreeSplat's LPIPS; real weights only when in TORCH_HOME
+    steps: int = param(300_001, ge=1)  # released max_steps; the tested checkpoint is ~45k
+    context_views: int = param(100, ge=1)
+    target_views: int = param(100, ge=1)
+    lr: float = param(1e-4, gt=0)
+    pct_start: float = param(0.001, gt=0, le=1)  # one-cycle warm-up fraction
+    grad_clip: float = param(0.01, gt=0)  # max gradient norm, as released
+    lpips_net: str = param("vgg", choices=tuple(BACKBONE_WEIGHTS))  # real weights if in TORCH_HOME
     loss: LossWeights = dataclasses.field(default_factory=LossWeights)
     model: FreeSplatConfig = dataclasses.field(default_factory=FreeSplatConfig)
-    checkpoint_every: int = 100
-    keep_checkpoints: int = 3
-    eval_targets: int = 4  # rendered views per scene in the final evaluation
-    threads: int = 0  # torch intra-op threads, 0 = torch's default; the demo runs best on 1
-    seed: int = 0
+    checkpoint_every: int = param(100, ge=1)
+    keep_checkpoints: int = param(3, ge=1)
+    eval_targets: int = param(4, ge=0)  # rendered views per scene in the final evaluation
+    threads: int = param(0, ge=0)  # torch intra-op threads, 0 = torch's default; demo: 1
+    seed: int = seed_param()
 
     def __post_init__(self) -> None:
-        if isinstance(self.loss, dict):
-            self.loss = from_mapping(LossWeights, self.loss, "params.yaml [train_splat.loss]")
-        if isinstance(self.model, dict):
-            where = "params.yaml [train_splat.model]"
-            self.model = from_mapping(FreeSplatConfig, self.model, where)
+        """Nested sections given as mappings in Python (params files are built by
+        `from_mapping`, which checks them)."""
+        for name, kind in (("loss", LossWeights), ("model", FreeSplatConfig)):
+            if isinstance(getattr(self, name), dict):
+                values = getattr(self, name)
+                setattr(self, name, from_mapping(kind, values, "train_splat params", f"{name}."))
 
-    def check(self) -> None:
-        problems = [
-            (self.steps >= 1, "steps must be at least 1"),
-            (self.context_views >= 1 and self.target_views >= 1, "views must be at least 1"),
-            (self.pct_start * (self.steps + 1) > 1, "pct_start * (steps + 1) must exceed 1"),
-            (self.checkpoint_every >= 1 and self.keep_checkpoints >= 1, "checkpoints >= 1"),
-            (self.lpips_net in ("alex", "vgg"), "lpips_net must be alex or vgg"),
-            (self.threads >= 0, "threads must be >= 0 (0 = torch's default)"),
-        ]
-        for ok, problem in problems:
-            if not ok:
-                raise InputError("params.yaml", f"train_splat.{problem}")
+    def relations(self) -> list[tuple[bool, str]]:
+        warmup = self.pct_start * (self.steps + 1)
+        return [(warmup > 1, f"pct_start * (steps + 1) must exceed 1, not {warmup:g}")]
 
 
 def code_identity() -> list[tuple[str, str]]:
@@ -181,7 +173,7 @@ def run(
     device: str = "auto",
 ) -> dict[str, Any]:
     """Train on every scene under `views_dir` that has targets; returns the metrics."""
-    params.check()
+    check(params, "train_splat params")
     set_torch_threads(params.threads)
     scenes_cpu = load_scenes(Path(views_dir), Path(targets_dir))
     code_dims = {s.codes.shape[-1] for s in scenes_cpu}

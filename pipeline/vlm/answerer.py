@@ -15,9 +15,11 @@ from typing import Any
 
 import torch
 
-from pipeline.artifacts.qa import Benchmarks, Question
+from pipeline.artifacts.qa import DEFAULT_FILES, Benchmarks, Question
 from pipeline.autoencoder.model import load_autoencoder
 from pipeline.core.errors import InputError
+from pipeline.core.params import param
+from pipeline.vlm.checkpoints import DTYPES
 from pipeline.vlm.lora import merge_adapter
 from pipeline.vlm.model import VLM
 from pipeline.vlm.prompting import SceneInputs, VisualSources, question_embeddings, user_text
@@ -33,15 +35,17 @@ class AnswerParams:
 
     model: str = "data/models/tiny-llava-ov"  # a local directory or a hub id
     revision: str | None = None
-    dtype: str = "auto"  # auto: bf16 on CUDA, float32 on CPU
-    datasets: list[str] = dataclasses.field(default_factory=lambda: ["scanqa", "sqa3d", "msqa"])
+    dtype: str = param("auto", choices=DTYPES)  # auto: bf16 on CUDA, float32 on CPU
+    datasets: list[str] = param(
+        factory=lambda: ["scanqa", "sqa3d", "msqa"], choices=tuple(DEFAULT_FILES), min_len=1
+    )
     split: str = "val"
     files: dict[str, list[str]] = dataclasses.field(default_factory=dict)  # {split} patterns
     instructions: dict[str, str] = dataclasses.field(
         default_factory=lambda: {"scanqa": SHORT_ANSWER, "sqa3d": SHORT_ANSWER}
     )
-    max_new_tokens: int = 16
-    batch_size: int = 8  # questions per generate call (prompts of one scene)
+    max_new_tokens: int = param(16, ge=1)
+    batch_size: int = param(8, ge=1)  # questions per generate call (prompts of one scene)
     use_cache: bool = True  # the released code runs without (very slow at 32k tokens)
 
     @property
@@ -133,11 +137,3 @@ def _decoder(ae: Any, ae_dir: Path) -> Any:
         raise InputError(ae_dir, "autoencoder not found (run train-ae first)")
 
     return missing
-
-
-def check_params(params: AnswerParams, section: str = "answer") -> None:
-    where = f"params.yaml [{section}]"
-    if params.batch_size < 1 or params.max_new_tokens < 1:
-        raise InputError(where, "batch_size and max_new_tokens must be at least 1")
-    if not params.datasets:
-        raise InputError(where, "datasets is empty")

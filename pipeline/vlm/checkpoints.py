@@ -36,14 +36,17 @@ def is_local(model: str) -> bool:
     return model.startswith((".", "/", "~")) or len(parts) != 2 or "\\" in model
 
 
+TORCH_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
+DTYPES = ("auto", *TORCH_DTYPES)  # what a `dtype` param may say
+
+
 def resolve_dtype(dtype: str, device: torch.device) -> torch.dtype:
     """`auto`: bf16 on CUDA, float32 on CPU; otherwise a torch dtype name."""
     if dtype == "auto":
         return torch.bfloat16 if device.type == "cuda" else torch.float32
-    table = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
-    if dtype not in table:
-        raise ValueError(f"dtype must be auto or one of {sorted(table)}, not {dtype!r}")
-    return table[dtype]
+    if dtype not in TORCH_DTYPES:
+        raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, not {dtype!r}")
+    return TORCH_DTYPES[dtype]
 
 
 def model_type(model: str, revision: str | None = None) -> str:

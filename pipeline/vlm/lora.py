@@ -14,7 +14,10 @@ from pathlib import Path
 from torch import nn
 
 from pipeline.core.errors import InputError
+from pipeline.core.params import param, seed_param
 from pipeline.vlm.model import VLM
+
+SCHEDULES = ("cosine", "constant")  # after the warm-up: cosine decay to 0 (train.py) or flat
 
 
 @dataclasses.dataclass
@@ -22,18 +25,18 @@ class LoraParams:
     """The `lora` section of params.yaml (train.py's LoRA defaults; DER's lr)."""
 
     enabled: bool = False
-    r: int = 16
-    alpha: int = 64
-    dropout: float = 0.05
-    lr: float = 1e-5
-    epochs: int = 1
-    batch_size: int = 1
-    weight_decay: float = 0.0
-    warmup_ratio: float = 0.03  # linear warm-up over this share of the steps (train.py)
-    schedule: str = "cosine"  # then cosine decay to 0 (train.py), or "constant"
-    max_grad_norm: float = 1.0  # gradient clipping as HF Trainer; 0 turns it off
+    r: int = param(16, ge=1)
+    alpha: int = param(64, ge=1)
+    dropout: float = param(0.05, ge=0, lt=1)
+    lr: float = param(1e-5, gt=0)
+    epochs: int = param(1, ge=1)
+    batch_size: int = param(1, ge=1)
+    weight_decay: float = param(0.0, ge=0)
+    warmup_ratio: float = param(0.03, ge=0, lt=1)  # linear warm-up over this share of the steps
+    schedule: str = param("cosine", choices=SCHEDULES)  # then cosine decay to 0 (train.py)
+    max_grad_norm: float = param(1.0, ge=0)  # gradient clipping as HF Trainer; 0 turns it off
     split: str = "train"
-    seed: int = 0
+    seed: int = seed_param()
 
 
 def language_linear_layers(model: nn.Module) -> list[str]:

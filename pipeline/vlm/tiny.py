@@ -7,7 +7,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from pipeline.core.errors import InputError
+from pipeline.core.params import check, param, seed_param
 from pipeline.vlm.configs import make_config, make_processor, random_model, save_generation_config
 from pipeline.vlm.model import IMAGE_TOKEN, SYSTEM_PROMPT, VIDEO_TOKEN
 
@@ -38,20 +38,33 @@ CHAT_TEMPLATE = (
 class TinyVLMParams:
     """The tiny model's widths (the `make_tiny_vlm` section of params.yaml)."""
 
-    seed: int = 0
-    image_size: int = 384  # SigLIP so400m's input: the views stage writes rgb_vlm at this size
-    patch_size: int = 14  # 384 / 14 = 27 -> 729 tokens, the real grid
-    vision_hidden: int = 32
-    vision_layers: int = 2
-    vision_heads: int = 2
-    vision_intermediate: int = 64
-    text_hidden: int = 64  # D of the token store in the demo
-    text_layers: int = 2
-    text_heads: int = 4
-    text_kv_heads: int = 2
-    text_intermediate: int = 128
-    vocab_size: int = 600  # BPE target; 256 byte symbols + specials + merges
-    max_positions: int = 32768  # 44 x 729 = 32,076 visual tokens plus the question
+    seed: int = seed_param()
+    image_size: int = param(384, ge=1)  # SigLIP so400m's input: views' rgb_vlm at this size
+    patch_size: int = param(14, ge=1)  # 384 / 14 = 27 -> 729 tokens, the real grid
+    vision_hidden: int = param(32, ge=1)
+    vision_layers: int = param(2, ge=1)
+    vision_heads: int = param(2, ge=1)
+    vision_intermediate: int = param(64, ge=1)
+    text_hidden: int = param(64, ge=1)  # D of the token store in the demo
+    text_layers: int = param(2, ge=1)
+    text_heads: int = param(4, ge=1)
+    text_kv_heads: int = param(2, ge=1)
+    text_intermediate: int = param(128, ge=1)
+    vocab_size: int = param(600, ge=1)  # BPE target; 256 byte symbols + specials + merges
+    max_positions: int = param(32768, ge=1)  # 44 x 729 = 32,076 visual tokens + the question
+
+    def relations(self) -> list[tuple[bool, str]]:
+        side = self.image_size // self.patch_size  # a valid-padding conv: 384 // 14 = 27
+        return [
+            (side == 27, f"image_size // patch_size must be 27 (the 27x27 grid), not "
+             f"{self.image_size} // {self.patch_size} = {side}"),
+            (self.vision_hidden % self.vision_heads == 0,
+             "vision_hidden must be a multiple of vision_heads"),
+            (self.text_hidden % self.text_heads == 0,
+             "text_hidden must be a multiple of text_heads"),
+            (self.text_heads % self.text_kv_heads == 0,
+             "text_heads must be a multiple of text_kv_heads"),
+        ]  # fmt: skip
 
 
 def train_tokenizer(texts: list[str], vocab_size: int) -> Any:
@@ -74,13 +87,8 @@ def train_tokenizer(texts: list[str], vocab_size: int) -> Any:
 
 def build(params: TinyVLMParams, texts: list[str]) -> tuple[Any, Any]:
     """(model, processor) for `params`, trained and initialised in memory."""
-    side = params.image_size // params.patch_size  # a valid-padding conv: 384 // 14 = 27
-    if side != 27:
-        raise InputError(
-            "params.yaml [make_tiny_vlm]",
-            f"image_size // patch_size must be 27 (the 27x27 grid), got "
-            f"{params.image_size} / {params.patch_size}",
-        )
+    check(params, "make_tiny_vlm params")
+    side = params.image_size // params.patch_size
     bpe = train_tokenizer(texts, params.vocab_size)
     ids = {tok: bpe.token_to_id(tok) for tok in SPECIAL_TOKENS}
     vision = {
