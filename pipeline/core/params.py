@@ -71,9 +71,9 @@ class Limits:
             parts.append(f"of length {self.min_len}")
         else:
             if self.min_len is not None:
-                parts.append(f"of at least {self.min_len} item(s)")
+                parts.append(f"with at least {self.min_len} item(s)")
             if self.max_len is not None:
-                parts.append(f"of at most {self.max_len} item(s)")
+                parts.append(f"with at most {self.max_len} item(s)")
         return ", ".join(parts)
 
     def _bounds(self) -> list[tuple[str, float | None]]:

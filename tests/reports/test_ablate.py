@@ -29,13 +29,18 @@ def test_the_grid_is_the_papers_two_ablations():
 @pytest.mark.parametrize(
     ("params", "message"),
     [
-        (ablate.AblateParams(samplers=["entropy", "kmeans"]), "unknown sampler.s. kmeans"),
-        (ablate.AblateParams(blocks=[0]), "at least 1"),
+        (
+            ablate.AblateParams(samplers=["entropy", "kmeans"]),
+            "samplers must be a list of strings, each one of entropy, fps, random, density, "
+            'frames, not ["entropy", "kmeans"]',
+        ),
+        (ablate.AblateParams(blocks=[0]), "blocks must be a list of integers, each >= 1, not [0]"),
     ],
 )
 def test_a_bad_grid_is_an_error(params: ablate.AblateParams, message: str):
-    with pytest.raises(InputError, match=message):
+    with pytest.raises(InputError) as err:
         ablate.variants(params)
+    assert str(err.value) == f"ablate params: {message}"
 
 
 def test_experiment_metrics_from_real_exp_show(fixtures: Path):
