@@ -55,7 +55,7 @@ extract_tokens:
   dtype: auto  # bf16 on CUDA, float32 on CPU
   batch_size: 16  # paper: 64
   codec: zstd  # none | zstd | blosc-zstd | blosc-lz4 (docs/tokens.md)
-  level: 1
+  level: 1  # 0..22 with zstd (0 = zstd's default, 3); 0..9 with blosc-*
 
 train_ae:  # one autoencoder over the training scenes: D -> C on the unit sphere -> D
   encoder_dims: [128, 64, 32]  # paper: [2048, 1024, 512, 256] (D -> 2048 ... -> C = 256)
