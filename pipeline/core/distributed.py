@@ -51,7 +51,7 @@ def resolve_device(device: str) -> torch.device:
         raise InputError("--device", f"{device} was asked for but no CUDA device is available")
     resolved = torch.device(device)
     if resolved.index is not None and resolved.index >= count:
-        raise InputError("--device", f"{device} was asked for but there are {count} CUDA devices")
+        raise InputError("--device", f"{device} was asked for but there are {count} CUDA device(s)")
     return resolved
 
 

@@ -19,6 +19,7 @@ from scannet_factory import make_scene
 from typer.testing import CliRunner
 
 from pipeline.cli import app
+from pipeline.core.distributed import resolve_device
 from pipeline.core.errors import InputError
 from pipeline.core.params import load_section
 from pipeline.stages import sample_frames
@@ -161,67 +162,72 @@ def test_train_splat_params_and_its_nested_sections(workdir: Path, section: str,
     fails_with(workdir, args, f"other.yaml [train_splat]: {expected}", params)
 
 
+TRAIN_AE = ["train-ae", "--out", "ae", "--live", "live"]
+ANSWER = ["answer", "--out", "answers"]
+DATASETS = "datasets must be a list of strings, each one of scanqa, sqa3d, msqa, with at least"
+
+
 @pytest.mark.parametrize(
-    ("command", "section", "expected"),
+    ("command", "section", "body", "expected"),
     [
         (
-            ["train-ae", "--out", "ae", "--live", "live"],
-            "train_ae:\n  encoder_dims: [128, '64']",
-            "train_ae]: encoder_dims must be a list of integers, each >= 1, with at least 1 "
-            'item(s), not [128, "64"]',
+            TRAIN_AE,
+            "train_ae",
+            "encoder_dims: [128, '64']",
+            "encoder_dims must be a list of integers, each >= 1, with at least 1 item(s), "
+            'not [128, "64"]',
         ),
         (
-            ["train-ae", "--out", "ae", "--live", "live"],
-            "train_ae:\n  heldout_fraction: 1",
-            "train_ae]: heldout_fraction must be a number > 0 and < 1, not 1",
+            TRAIN_AE,
+            "train_ae",
+            "heldout_fraction: 1",
+            "heldout_fraction must be a number > 0 and < 1, not 1",
         ),
+        (ANSWER, "answer", "datasets: [scanqa, x]", f'{DATASETS} 1 item(s), not ["scanqa", "x"]'),
+        (ANSWER, "answer", "datasets: []", f"{DATASETS} 1 item(s), not []"),
         (
-            ["answer", "--out", "answers"],
-            "answer:\n  datasets: [scanqa, nope]",
-            "answer]: datasets must be a list of strings, each one of scanqa, sqa3d, msqa, with "
-            'at least 1 item(s), not ["scanqa", "nope"]',
-        ),
-        (
-            ["answer", "--out", "answers"],
-            "answer:\n  datasets: []",
-            "answer]: datasets must be a list of strings, each one of scanqa, sqa3d, msqa, with "
-            "at least 1 item(s), not []",
-        ),
-        (
-            ["answer", "--out", "answers"],
-            "answer:\n  files: {scanqa: [1]}",
-            'answer]: files must be a mapping of lists of strings, not {"scanqa": [1]}',
+            ANSWER,
+            "answer",
+            "files: {scanqa: [1]}",
+            'files must be a mapping of lists of strings, not {"scanqa": [1]}',
         ),
         (
             ["finetune", "--out", "lora"],
-            "lora:\n  schedule: linear",
-            'lora]: schedule must be one of cosine, constant, not "linear"',
+            "lora",
+            "schedule: linear",
+            'schedule must be one of cosine, constant, not "linear"',
         ),
         (
             ["synth", "--scenes-out", "s", "--qa-out", "q", "--splits-out", "p"],
-            "synth:\n  objects_min: 5\n  objects_max: 3",
-            "synth]: objects_min must be <= objects_max (3), not 5",
+            "synth",
+            "objects_min: 5\n  objects_max: 3",
+            "objects_min must be <= objects_max (3), not 5",
         ),
         (
             ["make-tiny-vlm", "--out", "vlm"],
-            "make_tiny_vlm:\n  image_size: 224",
-            "make_tiny_vlm]: image_size // patch_size must be 27 (the 27x27 grid), not "
-            "224 // 14 = 16",
+            "make_tiny_vlm",
+            "image_size: 224",
+            "image_size // patch_size must be 27 (the 27x27 grid), not 224 // 14 = 16",
         ),
         (
             ["export-gaussians", "--out", "g", "--previews", "pv"],
-            "export_gaussians:\n  preview_scale: 0",
-            "export_gaussians]: preview_scale must be an integer >= 1, not 0",
+            "export_gaussians",
+            "preview_scale: 0",
+            "preview_scale must be an integer >= 1, not 0",
         ),
         (
             ["encode-targets", "--out", "targets"],
-            "encode_targets:\n  batch_frames: 2.0",
-            "encode_targets]: batch_frames must be an integer >= 1, not 2.0",
+            "encode_targets",
+            "batch_frames: 2.0",
+            "batch_frames must be an integer >= 1, not 2.0",
         ),
     ],
 )
-def test_every_section_is_checked(workdir: Path, command: list[str], section: str, expected: str):
-    fails_with(workdir, command, f"other.yaml [{expected}", section + "\n")
+def test_every_section_is_checked(
+    workdir: Path, command: list[str], section: str, body: str, expected: str
+):
+    params = f"{section}:\n  {body}\n"
+    fails_with(workdir, command, f"other.yaml [{section}]: {expected}", params)
 
 
 def test_score_options_are_checked_like_the_file(workdir: Path):
@@ -249,6 +255,17 @@ def test_device(workdir: Path, device: str, expected: str):
         pytest.skip("this machine has a GPU")
     args = ["extract-tokens", "--views", "views", "--out", "tokens", "--device", device]
     fails_with(workdir, args, f"--device: {expected}")
+
+
+def test_a_cuda_index_past_the_gpus_is_an_error(monkeypatch: pytest.MonkeyPatch):
+    """`cuda:N` is checked against the GPUs there are (two pretended here)."""
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 2)
+    assert resolve_device("cuda:1") == torch.device("cuda", 1)
+    assert resolve_device("cuda") == torch.device("cuda")
+    with pytest.raises(InputError) as err:
+        resolve_device("cuda:2")
+    assert str(err.value) == "--device: cuda:2 was asked for but there are 2 CUDA device(s)"
 
 
 def test_a_subprocess_prints_one_line_and_exits_2(workdir: Path):
