@@ -5,8 +5,9 @@ file) and calls its stage's `run` (`pipeline.stages.<command>`); nothing here ch
 output. Most commands read one section, named after the command; `select-tokens`,
 `evaluate` and `ablate` also read the top-level `sampler`, `answer` and `ask` read
 `lora.enabled`, `finetune` reads `lora` and `answer`, and `evaluate` reads `score`,
-`answer`, `select_tokens.n_blocks` and `lora.enabled` (for its table row). Bad input (an
-`InputError`) becomes a one-line message and exit status 2.
+`answer`, `select_tokens.n_blocks` and `lora.enabled` (for its table row). Params and the
+overrides of them are checked on load (`pipeline.core.params`), `--device` before the command
+runs. Bad input (an `InputError`) becomes a one-line message and exit status 2.
 """
 
 from __future__ import annotations

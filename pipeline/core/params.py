@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import operator
 import types
 import typing
 from collections.abc import Callable, Iterable
@@ -49,21 +50,15 @@ class Limits:
                 self.max_len is not None and n > self.max_len
             ):
                 return False
-            return all(self.allows(v) for v in value) if not isinstance(value, dict) else True
-        if self.choices is not None:
-            return value in self.choices
-        bounds = [
-            (self.ge, lambda b: value >= b),
-            (self.gt, lambda b: value > b),
-            (self.le, lambda b: value <= b),
-            (self.lt, lambda b: value < b),
-        ]
-        return all(bound is None or ok(bound) for bound, ok in bounds)
+            return isinstance(value, dict) or all(self.allows(v) for v in value)
+        if self.choices is not None and value not in self.choices:
+            return False
+        return all(b is None or test(value, b) for b, _, test in self._bounds())
 
     def describe(self, each: bool = False) -> str:
         """The limits in words ('>= 1 and <= 22', 'one of a, b'); `each`: of a list's items
         ('each >= 1, of length 4')."""
-        item = [f"{op} {_number(b)}" for op, b in self._bounds() if b is not None]
+        item = [f"{op} {_number(b)}" for b, op, _ in self._bounds() if b is not None]
         if self.choices is not None:
             item.append("one of " + ", ".join(str(c) for c in self.choices))
         parts = [("each " if each else "") + " and ".join(item)] if item else []
@@ -76,8 +71,14 @@ class Limits:
                 parts.append(f"with at most {self.max_len} item(s)")
         return ", ".join(parts)
 
-    def _bounds(self) -> list[tuple[str, float | None]]:
-        return [(">=", self.ge), (">", self.gt), ("<=", self.le), ("<", self.lt)]
+    def _bounds(self) -> list[tuple[float | None, str, Callable[[Any, Any], bool]]]:
+        """(bound, its sign, its test) for ge, gt, le and lt."""
+        return [
+            (self.ge, ">=", operator.ge),
+            (self.gt, ">", operator.gt),
+            (self.le, "<=", operator.le),
+            (self.lt, "<", operator.lt),
+        ]
 
 
 def _number(bound: float) -> str:
@@ -199,7 +200,7 @@ def check(params: Any, where: str, prefix: str = "") -> None:
     relations: Callable[[], Iterable[tuple[bool, str]]] | None = getattr(params, "relations", None)
     for ok, problem in relations() if relations else ():
         if not ok:
-            raise InputError(where, prefix + problem if prefix else problem)
+            raise InputError(where, prefix + problem)
 
 
 def read_yaml(path: Path) -> dict[str, Any]:
@@ -218,9 +219,10 @@ def from_mapping(cls: type[P], values: Any, where: str, prefix: str = "") -> P:
     """Build params dataclass `cls` from `values`, checked; unknown keys are an error, missing
     keys use defaults. `prefix` names a nested section inside `where` ('model.')."""
     if not isinstance(values, dict):
-        raise InputError(where, f"{prefix[:-1]} must be a mapping, not {shown(values)}")
+        what = prefix[:-1] or "the content"
+        raise InputError(where, f"{what} must be a mapping, not {shown(values)}")
     specs = field_specs(cls)
-    unknown = sorted(set(values) - set(specs))
+    unknown = sorted(set(values) - set(specs), key=str)
     if unknown:
         names = ", ".join(prefix + str(k) for k in unknown)
         raise InputError(where, f"unknown parameter(s) {names}")
