@@ -5,9 +5,10 @@ file) and calls its stage's `run` (`pipeline.stages.<command>`); nothing here ch
 output. Most commands read one section, named after the command; `select-tokens`,
 `evaluate` and `ablate` also read the top-level `sampler`, `answer` and `ask` read
 `lora.enabled`, `finetune` reads `lora` and `answer`, and `evaluate` reads `score`,
-`answer`, `select_tokens.n_blocks` and `lora.enabled` (for its table row). Bad input (an
-`InputError`, or an OS error on a path such as an unwritable or full output folder) becomes
-a one-line message and exit status 2.
+`answer`, `select_tokens.n_blocks` and `lora.enabled` (for its table row). Params and the
+overrides of them are checked on load (`pipeline.core.params`), `--device` before the command
+runs. Bad input (an `InputError`, or an OS error on a path such as an unwritable or full
+output folder) becomes a one-line message and exit status 2.
 """
 
 from __future__ import annotations
@@ -36,10 +37,11 @@ ParamsOption = Annotated[
     Path, typer.Option("--params", help="params file; the command reads its own section")
 ]
 DeviceOption = Annotated[
-    str, typer.Option("--device", help="auto (CUDA when present) | cpu | cuda")
+    str, typer.Option("--device", help="auto (CUDA when present) | cpu | cuda | cuda:N")
 ]
-SeedOption = Annotated[
-    int | None, typer.Option("--seed", help="override the seed of this stage's params section")
+SeedOption = Annotated[  # text, checked with the params section (a bad one is a one-line error)
+    str | None,
+    typer.Option("--seed", metavar="INTEGER", help="override the seed of this stage's params"),
 ]
 PruneOption = Annotated[
     bool,
@@ -60,12 +62,17 @@ def os_error_line(err: OSError) -> str | None:
 
 def stage_command(name: str) -> Callable[[F], F]:
     """Register a stage command whose `InputError`s, and OS errors on a path, print as one
-    line and exit with status 2."""
+    line and exit with status 2; its `--device`, when it has one, is checked before anything
+    runs."""
 
     def decorate(fn: F) -> F:
         @functools.wraps(fn)
         def wrapper(*args, **kwargs):
             try:
+                if "device" in kwargs:
+                    from pipeline.core.distributed import resolve_device
+
+                    resolve_device(kwargs["device"])
                 return fn(*args, **kwargs)
             except InputError as err:
                 typer.echo(f"splattalk {name}: error: {err}", err=True)
@@ -99,9 +106,7 @@ def synth_command(
     from pipeline.core.params import load_section
     from pipeline.stages import synth
 
-    params = load_section(synth.SynthParams, "synth", params_file)
-    if seed is not None:
-        params.seed = seed
+    params = load_section(synth.SynthParams, "synth", params_file, {"seed": seed})
     synth.run(params, scenes_out, qa_out, splits_out)
 
 
@@ -123,9 +128,9 @@ def sample_frames_command(
     from pipeline.core.params import load_section
     from pipeline.stages import sample_frames
 
-    params = load_section(sample_frames.SampleFramesParams, "sample_frames", params_file)
-    if seed is not None:
-        params.seed = seed
+    params = load_section(
+        sample_frames.SampleFramesParams, "sample_frames", params_file, {"seed": seed}
+    )
     sample_frames.run(params, scenes_root, out, only_scene=scene)
 
 
@@ -144,9 +149,7 @@ def make_tiny_vlm_command(
     from pipeline.core.params import load_section
     from pipeline.stages import make_tiny_vlm
 
-    params = load_section(make_tiny_vlm.TinyVLMParams, "make_tiny_vlm", params_file)
-    if seed is not None:
-        params.seed = seed
+    params = load_section(make_tiny_vlm.TinyVLMParams, "make_tiny_vlm", params_file, {"seed": seed})
     make_tiny_vlm.run(params, corpus, out)
 
 
@@ -170,9 +173,9 @@ def extract_tokens_command(
     from pipeline.core.params import load_section
     from pipeline.stages import extract_tokens
 
-    params = load_section(extract_tokens.ExtractTokensParams, "extract_tokens", params_file)
-    if model is not None:
-        params.model = model
+    params = load_section(
+        extract_tokens.ExtractTokensParams, "extract_tokens", params_file, {"model": model}
+    )
     extract_tokens.run(params, views, out, device=device, only_scene=scene, prune=prune)
 
 
@@ -198,9 +201,7 @@ def train_ae_command(
     from pipeline.core.params import load_section
     from pipeline.stages import train_ae
 
-    params = load_section(train_ae.TrainAEParams, "train_ae", params_file)
-    if seed is not None:
-        params.seed = seed
+    params = load_section(train_ae.TrainAEParams, "train_ae", params_file, {"seed": seed})
     train_ae.run(params, tokens, out, split_file=split, live_dir=live, device=device)
 
 
@@ -255,9 +256,7 @@ def train_splat_command(
     from pipeline.core.params import load_section
     from pipeline.stages import train_splat
 
-    params = load_section(train_splat.TrainSplatParams, "train_splat", params_file)
-    if seed is not None:
-        params.seed = seed
+    params = load_section(train_splat.TrainSplatParams, "train_splat", params_file, {"seed": seed})
     try:
         train_splat.run(params, views, targets, out, checkpoints, metrics, live, device=device)
     except train_splat.NonFiniteLoss as err:
@@ -299,11 +298,8 @@ def score_command(
     from pipeline.core.params import load_section
     from pipeline.stages import score
 
-    params = load_section(score.ScoreParams, "score", params_file)
     overrides = {"prediction_field": prediction_field, "protocol": protocol, "judge": judge}
-    for name, value in overrides.items():
-        if value is not None:
-            setattr(params, name, value)
+    params = load_section(score.ScoreParams, "score", params_file, overrides)
     score.run(params, dataset, predictions, annotations, out, skip_bad_lines, device)
 
 
@@ -364,10 +360,10 @@ def select_tokens_command(
     from pipeline.core.params import load_section
     from pipeline.stages import select_tokens
 
-    params = load_section(select_tokens.SelectTokensParams, "select_tokens", params_file)
-    if seed is not None:
-        params.seed = seed
-    sampler = sampler or read_sampler(params_file)
+    params = load_section(
+        select_tokens.SelectTokensParams, "select_tokens", params_file, {"seed": seed}
+    )
+    sampler = read_sampler(params_file, sampler)
     select_tokens.run(params, sampler, gaussians, tokens, ae, out, device=device, only_scene=scene)
 
 
@@ -433,9 +429,7 @@ def finetune_command(
     from pipeline.vlm.lora import LoraParams
     from pipeline.vlm.prompting import SceneInputs
 
-    lora = load_section(LoraParams, "lora", params_file)
-    if seed is not None:
-        lora.seed = seed
+    lora = load_section(LoraParams, "lora", params_file, {"seed": seed})
     params = load_section(AnswerParams, "answer", params_file)
     inputs = SceneInputs(selected, gaussians, ae, tokens)
     finetune.run(lora, params, qa, inputs, out, device=device)
