@@ -12,6 +12,7 @@ from torch import Tensor
 from torch.utils.checkpoint import checkpoint
 
 from .binning import Bins
+from .precision import channel_matmul
 from .project import Projected
 
 ALPHA_MAX = 0.99  # as in 3DGS (Inria); gsplat uses 0.999
@@ -52,6 +53,7 @@ def _composite_chunk(
     centres: Tensor,
     t_in: Tensor,
     done: Tensor,
+    precision: str,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """One chunk for A tiles: Gaussians gid [A, K] (valid where real) at centres [A, P, 2].
 
@@ -69,14 +71,16 @@ def _composite_chunk(
     t_before = torch.cat([t_in[..., None], t_after[..., :-1]], dim=-1)
     weights = torch.where(keep, t_before * alpha, 0.0)
     return (
-        weights @ values[gid],
+        channel_matmul(weights, values[gid], precision),
         (weights * depths[cam, gid][:, None]).sum(-1),
         t_in * torch.where(keep, 1 - alpha, 1.0).prod(-1),
         (t_after <= T_STOP).any(-1),
     )
 
 
-def composite(proj: Projected, opacities: Tensor, values: Tensor, bins: Bins) -> tuple[Tensor, ...]:
+def composite(
+    proj: Projected, opacities: Tensor, values: Tensor, bins: Bins, precision: str = "ieee"
+) -> tuple[Tensor, ...]:
     """Front-to-back alpha compositing of values [N, D] and camera depths over the bins.
 
     Returns the composited values [C, H, W, D], depth [C, H, W, 1] and alpha [C, H, W, 1].
@@ -105,7 +109,7 @@ def composite(proj: Projected, opacities: Tensor, values: Tensor, bins: Bins) ->
         gid = bins.gauss_ids[(starts[act, None] + rank).clamp(max=bins.gauss_ids.numel() - 1)]
         cam = (act // tiles_per_cam)[:, None]
         contrib, depth_contrib, t_out, stopped = step(
-            *inputs, cam, gid, valid, centres[act], trans[act], done[act]
+            *inputs, cam, gid, valid, centres[act], trans[act], done[act], precision
         )
         out.index_add_(0, act, contrib)
         depth.index_add_(0, act, depth_contrib)

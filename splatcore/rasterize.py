@@ -7,6 +7,7 @@ import torch
 from torch import Tensor
 
 from .binning import bin_tiles
+from .precision import check_precision
 from .project import project
 
 BACKENDS = ("auto", "torch", "triton")
@@ -66,6 +67,7 @@ def rasterize(
     eps2d: float = 0.3,
     tile_size: int = 16,
     backend: str = "auto",
+    precision: str = "ieee",
 ) -> Rasterized:
     """Render N Gaussians into C pinhole cameras, RGB and features in one compositing pass.
 
@@ -74,6 +76,8 @@ def rasterize(
     (0, 1). `colors` [N, 3] and `features` [N, F] share the compositing weights; `background`
     ([D] or [C, D], D = colour channels then feature channels) is added times the final
     transmittance. Differentiable in means, quats, scales, opacities, colors and features.
+    `precision` of the channel products: "ieee" (float32, exact) or "tf32" (tensor cores on
+    GPU; the torch backend emulates it by rounding the products' operands to 10 mantissa bits).
     """
     n = means.shape[0]
     n_cams = viewmats.shape[0]
@@ -89,6 +93,7 @@ def rasterize(
             "Ks": (Ks, (n_cams, 3, 3)),
         }
     )
+    check_precision(precision)
     channels = [v for v in (colors, features) if v is not None]
     if not channels:
         raise ValueError("pass colors, features or both")
@@ -103,7 +108,7 @@ def rasterize(
     proj = project(means, quats, scales, viewmats, Ks, width, height, near, far, eps2d)
     bins = bin_tiles(proj.means2d, proj.radii, proj.depths, width, height, tile_size)
     composite = _compositor(backend, means.device)
-    image, depth, alpha = composite(proj, opacities, values, bins)
+    image, depth, alpha = composite(proj, opacities, values, bins, precision)
     if background is not None:
         image = image + (1 - alpha) * background.reshape(-1, 1, 1, n_channels)
 
