@@ -1,14 +1,18 @@
-"""Rasterizer speed and memory: splatcore's triton and torch backends against gsplat.
+"""Rasterizer speed and memory: splatcore's triton (ieee and tf32) and torch backends against
+gsplat.
 
 Times `rasterize` forward and forward+backward over a grid of Gaussian counts, view layouts
 and channel counts (RGB, RGB + 256 features), and prints one table with the ratios. On CPU
-only the torch backend runs (Triton would be interpreted); gsplat needs CUDA.
+only the torch backend runs, and triton too where TRITON_INTERPRET=1 (interpreted, for
+testing the benchmark, not its speed); gsplat needs CUDA.
 
     python benchmarks/rasterize.py            # the full grid, meant for a GPU
     python benchmarks/rasterize.py --quick    # a few minutes on 2 CPU cores
+    python benchmarks/rasterize.py --n 100000 --layouts 1x256 --features 256 --out t.md
 """
 
 import argparse
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -19,9 +23,10 @@ import splatcore
 from splatcore.cameras import orbit
 
 # name: (views, width, height); 100 views at 32x32 is the paper's training step.
-LAYOUTS = {"100x32": (100, 32, 32), "10x32": (10, 32, 32), "1x256": (1, 256, 256),
-           "1x512": (1, 512, 512)}  # fmt: skip
-BACKENDS = ("triton", "torch", "gsplat")
+LAYOUTS = {"100x32": (100, 32, 32), "10x32": (10, 32, 32), "1x32": (1, 32, 32),
+           "1x256": (1, 256, 256), "1x512": (1, 512, 512)}  # fmt: skip
+BACKENDS = ("triton", "triton-tf32", "torch", "gsplat")
+RATIOS = (("torch", "triton"), ("gsplat", "triton"), ("gsplat", "triton-tf32"))
 
 
 def make_scene(n: int, layout: str, n_features: int, device: torch.device) -> dict:
@@ -53,8 +58,10 @@ def renderer(backend: str, scene: dict) -> Callable[[], torch.Tensor]:
         cams = [scene[k] for k in ("viewmats", "Ks", "width", "height")]
         return lambda: rasterization(*args, values, *cams, packed=False)[0]
 
+    name, precision = ("triton", "tf32") if backend == "triton-tf32" else (backend, "ieee")
+
     def render() -> torch.Tensor:
-        out = splatcore.rasterize(**scene, backend=backend)
+        out = splatcore.rasterize(**scene, backend=name, precision=precision)
         return torch.cat([v for v in (out.rgb, out.features) if v is not None], -1)
 
     return render
@@ -117,7 +124,7 @@ def available(backend: str, device: torch.device) -> bool:
     if backend == "torch":
         return True
     if device.type != "cuda":
-        return False
+        return backend.startswith("triton") and os.environ.get("TRITON_INTERPRET") == "1"
     if backend == "gsplat":
         try:
             import gsplat  # noqa: F401
@@ -167,7 +174,7 @@ def ms(seconds: float | str | None) -> float | str | None:
 
 
 def table_row(n: int, layout: str, n_features: int, args, device: torch.device) -> str:
-    """One markdown row: per backend fwd ms, f+b ms, f+b MiB; then f+b time ratios."""
+    """One markdown row: per backend fwd ms, f+b ms, f+b MiB; then the f+b time ratios."""
     scene = make_scene(n, layout, n_features, device)
     results = {
         backend: bench_or_oom(backend, scene, device, args.repeats, 0 if args.quick else 2)
@@ -178,11 +185,10 @@ def table_row(n: int, layout: str, n_features: int, args, device: torch.device) 
     for backend in BACKENDS:
         fwd, _, both, both_mib = results.get(backend, (None,) * 4)
         cells += [fmt(ms(fwd)), fmt(ms(both)), fmt(both_mib, ".0f")]
-    triton = results.get("triton", (None,) * 4)[2]
-    for backend in ("torch", "gsplat"):
-        other = results.get(backend, (None,) * 4)[2]
-        timed = all(isinstance(t, float) for t in (other, triton))
-        cells.append(fmt(other / triton, ".2f", "x") if timed else "-")
+    for slow, fast in RATIOS:
+        slow_s, fast_s = (results.get(b, (None,) * 4)[2] for b in (slow, fast))
+        timed = all(isinstance(t, float) for t in (slow_s, fast_s))
+        cells.append(fmt(slow_s / fast_s, ".2f", "x") if timed else "-")
     return "| " + " | ".join(cells) + " |"
 
 
@@ -195,6 +201,7 @@ def main() -> None:
     parser.add_argument("--backends", nargs="+", choices=BACKENDS, default=list(BACKENDS))
     parser.add_argument("--repeats", type=int, help="timed runs per case (median reported)")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--out", help="also write the table (Markdown) to this file")
     args = parser.parse_args()
     quick = {"n": [2_000], "layouts": ["10x32", "1x256"], "features": [0, 256], "repeats": 1}
     full = {"n": [10_000, 100_000, 1_000_000], "layouts": ["100x32", "1x256", "1x512"],
@@ -205,15 +212,24 @@ def main() -> None:
     device = torch.device(args.device)
 
     cols = [f"{b} {what}" for b in BACKENDS for what in ("fwd", "f+b", "MiB")]
-    header = ["N", "views", "D", *cols, "torch/triton", "gsplat/triton"]
+    header = ["N", "views", "D", *cols, *(f"{slow}/{fast}" for slow, fast in RATIOS)]
     memory = "CUDA allocator peak" if device.type == "cuda" else "sampled RSS growth"
-    print(f"device: {device}; ms, median of {args.repeats}; MiB: f+b {memory}; ratios: f+b")
-    print("| " + " | ".join(header) + " |")
-    print("|" + "---|" * len(header))
+    name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
+    lines = [
+        f"device: {name}; ms, median of {args.repeats}; MiB: f+b {memory}; ratios: f+b",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * len(header),
+    ]
+    print("\n".join(lines), flush=True)
     for n in args.n:
         for layout in args.layouts:
             for n_features in args.features:
-                print(table_row(n, layout, n_features, args, device), flush=True)
+                lines.append(table_row(n, layout, n_features, args, device))
+                print(lines[-1], flush=True)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

@@ -33,6 +33,10 @@ class SmLimits:
     shared_bytes: int = 233472  # 228 KiB on sm_90; 164 KiB on sm_80
     register_unit: int = 256  # registers are allocated per warp in units of 256
     shared_unit: int = 128
+    # CUDA reserves 1 KiB of shared memory per block (sm_80 on). cuobjdump already shows 1 KiB
+    # of static shared memory in every sm_90 cubin, so there it may be counted twice: the
+    # occupancy errs low, never high.
+    shared_reserved: int = 1024
 
 
 SM_LIMITS = {80: SmLimits(shared_bytes=167936), 90: SmLimits()}
@@ -49,7 +53,7 @@ class Resources:
     num_warps: int
     registers: int
     stack_bytes: int  # local memory per thread: register spills (and indexed local arrays)
-    shared_bytes: int  # per block: static (with the 1 KiB the driver reserves) + dynamic
+    shared_bytes: int  # per block: static (cuobjdump) + dynamic (Triton's launch)
     tensor_core: str  # "wgmma", "mma" or "none", from the PTX
 
     @property
@@ -72,7 +76,7 @@ def blocks_per_sm(registers: int, shared_bytes: int, num_warps: int, arch: int) 
     warp_registers = -(-registers * 32 // unit) * unit
     by_registers = limits.registers // warp_registers // num_warps
     block_shared = -(-shared_bytes // limits.shared_unit) * limits.shared_unit
-    by_shared = limits.shared_bytes // block_shared if block_shared else limits.max_blocks
+    by_shared = limits.shared_bytes // (block_shared + limits.shared_reserved)
     return min(by_registers, by_shared, limits.max_warps // num_warps, limits.max_blocks)
 
 

@@ -1,4 +1,5 @@
-"""Random scenes for the splatcore tests; runs Triton interpreted on machines without CUDA."""
+"""Random scenes for the splatcore tests; the Triton backend runs on CUDA tensors where a GPU
+is present and interpreted on CPU tensors elsewhere (`device` fixture)."""
 
 import math
 import os
@@ -73,3 +74,17 @@ def random_scene(
 def make_scene():
     """The `random_scene` builder, as a fixture."""
     return random_scene
+
+
+@pytest.fixture
+def device() -> torch.device:
+    """Where the Triton backend's tests put their tensors: CUDA if present, else CPU."""
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+@pytest.fixture
+def to_device(device):
+    """Moves the tensors among a dict's values (a scene, keyword arguments) to `device`."""
+    return lambda named: {
+        k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in named.items()
+    }

@@ -73,14 +73,14 @@ def test_torch_tf32_emulation_within_and_near_error_model(make_scene, seed):
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-def test_triton_tf32_within_error_model(make_scene, seed):
+def test_triton_tf32_within_error_model(make_scene, device, to_device, seed):
     scene, cotangent = tf32_scene(make_scene, seed)
     exact = render(scene, cotangent, backend="torch")
     bound = error_model(scene, cotangent)
-    f32 = {k: v.float() if isinstance(v, torch.Tensor) else v for k, v in scene.items()}
-    got = render(f32, cotangent.float(), backend="triton", precision="tf32")
+    f32 = to_device({k: v.float() if isinstance(v, torch.Tensor) else v for k, v in scene.items()})
+    got = render(f32, cotangent.float().to(device), backend="triton", precision="tf32")
     for name in ("image", "d_values"):
-        error = (got[name].double() - exact[name]).abs()
+        error = (got[name].double().cpu() - exact[name]).abs()
         limit = (product_bound(U_TRUNCATED) + FLOAT32_SLACK) * bound[name] + 1e-6
         assert (error <= limit).all(), f"{name}: worst {(error / limit).max():.3g} of the bound"
 
