@@ -34,14 +34,16 @@ T_STOP = tl.constexpr(ref.T_STOP)
 
 
 @triton.jit
-def _chunk_alpha(
-    cur, end, cam, n_gauss, ids_ptr, means2d_ptr, conics_ptr, opac_ptr, px, py,
-    BLOCK_K: tl.constexpr,
-):  # fmt: skip
-    """Load one chunk of Gaussians and evaluate their alpha at the tile pixels [P, K]."""
+def _chunk_ids(cur, end, ids_ptr, BLOCK_K: tl.constexpr):
+    """Which of the next BLOCK_K entries exist, and their Gaussian ids [K]."""
     k = cur + tl.arange(0, BLOCK_K)
     kmask = k < end
-    gid = tl.load(ids_ptr + k, mask=kmask, other=0)
+    return kmask, tl.load(ids_ptr + k, mask=kmask, other=0)
+
+
+@triton.jit
+def _chunk_alpha(gid, kmask, cam, n_gauss, means2d_ptr, conics_ptr, opac_ptr, px, py):
+    """Load one chunk of Gaussians and evaluate their alpha at the tile pixels [P, K]."""
     base = cam * n_gauss + gid
     mx = tl.load(means2d_ptr + base * 2, mask=kmask, other=0.0)
     my = tl.load(means2d_ptr + base * 2 + 1, mask=kmask, other=0.0)
@@ -56,7 +58,7 @@ def _chunk_alpha(
     raw = opac[None, :] * falloff
     alpha = tl.minimum(raw, ALPHA_MAX)
     alpha = tl.where(kmask[None, :] & (alpha >= ALPHA_MIN), alpha, 0.0)
-    return gid, kmask, base, dx, dy, ca, cb, cc, falloff, raw, alpha
+    return base, dx, dy, ca, cb, cc, falloff, raw, alpha
 
 
 @triton.jit
@@ -109,8 +111,9 @@ def _forward_kernel(
     acc = tl.zeros([PIXELS, BLOCK_D], tl.float32)
     depth = tl.zeros([PIXELS], tl.float32)
     while (cur < end) & (tl.min(done, axis=0) == 0):
-        gid, kmask, base, _, _, _, _, _, _, _, alpha = _chunk_alpha(
-            cur, end, cam, n_gauss, ids_ptr, means2d_ptr, conics_ptr, opac_ptr, px, py, BLOCK_K
+        kmask, gid = _chunk_ids(cur, end, ids_ptr, BLOCK_K)
+        base, _, _, _, _, _, _, _, alpha = _chunk_alpha(
+            gid, kmask, cam, n_gauss, means2d_ptr, conics_ptr, opac_ptr, px, py
         )
         _, _, weights, trans, done = _chunk_weights(alpha, trans, done)
         vmask = kmask[:, None] & chmask[None, :]
@@ -161,8 +164,9 @@ def _backward_values_kernel(
     trans = tl.full([PIXELS], 1.0, tl.float32)
     done = (~inside).to(tl.int32)
     while (cur < end) & (tl.min(done, axis=0) == 0):
-        gid, kmask, _, _, _, _, _, _, _, _, alpha = _chunk_alpha(
-            cur, end, cam, n_gauss, ids_ptr, means2d_ptr, conics_ptr, opac_ptr, px, py, BLOCK_K
+        kmask, gid = _chunk_ids(cur, end, ids_ptr, BLOCK_K)
+        _, _, _, _, _, _, _, _, alpha = _chunk_alpha(
+            gid, kmask, cam, n_gauss, means2d_ptr, conics_ptr, opac_ptr, px, py
         )
         _, _, weights, trans, done = _chunk_weights(alpha, trans, done)
         v_values = _pixel_sum_of_products(weights, v_out, PIXELS, BLOCK_K, BLOCK_D, PRECISION)
@@ -194,9 +198,7 @@ def _backward_geometry_kernel(
     done = (~inside).to(tl.int32)
     while (cur < end) & (tl.min(done, axis=0) == 0):
         # dL/dweight [P, K] first, while no per-Gaussian geometry is live
-        k = cur + tl.arange(0, BLOCK_K)
-        kmask = k < end
-        gid = tl.load(ids_ptr + k, mask=kmask, other=0)
+        kmask, gid = _chunk_ids(cur, end, ids_ptr, BLOCK_K)
         z = tl.load(depths_ptr + cam * n_gauss + gid, mask=kmask, other=0.0)
         v_w = v_depth[:, None] * z[None, :]
         for d0 in range(0, n_channels, BLOCK_D):
@@ -207,8 +209,8 @@ def _backward_geometry_kernel(
             values = tl.load(values_ptr + gid[:, None] * n_channels + ch[None, :], vmask, other=0.0)
             v_w = tl.dot(v_out, tl.trans(values), v_w, input_precision=PRECISION)
 
-        _, _, base, dx, dy, ca, cb, cc, falloff, raw, alpha = _chunk_alpha(
-            cur, end, cam, n_gauss, ids_ptr, means2d_ptr, conics_ptr, opac_ptr, px, py, BLOCK_K
+        base, dx, dy, ca, cb, cc, falloff, raw, alpha = _chunk_alpha(
+            gid, kmask, cam, n_gauss, means2d_ptr, conics_ptr, opac_ptr, px, py
         )
         keep, t_before, weights, trans, done = _chunk_weights(alpha, trans, done)
         tl.atomic_add(v_depths_ptr + base, tl.sum(weights * v_depth[:, None], axis=0), mask=kmask)
