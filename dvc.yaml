@@ -161,7 +161,7 @@ stages:
   select-tokens:
     cmd: >-
       splattalk select-tokens --gaussians data/gaussians --tokens data/tokens --ae data/ae
-      --out data/selected
+      --out data/selected --prune
     deps:
       - data/gaussians
       - data/tokens
@@ -181,7 +181,8 @@ stages:
       - sampler
       - select_tokens
     outs:
-      - data/selected
+      - data/selected:  # persist: a failing run (`-S sampler=nope`) must not lose it
+          persist: true
 
   finetune:  # lora.enabled false (the demo): writes data/lora/disabled.json and nothing else
     cmd: >-

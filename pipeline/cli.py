@@ -351,6 +351,7 @@ def select_tokens_command(
         typer.Option(help="entropy | fps | random | density | frames (default: params' sampler)"),
     ] = None,
     scene: Annotated[str | None, typer.Option(help="process only this scene")] = None,
+    prune: PruneOption = False,
     params_file: ParamsOption = DEFAULT_PARAMS,
     device: DeviceOption = "auto",
     seed: SeedOption = None,
@@ -364,7 +365,9 @@ def select_tokens_command(
         select_tokens.SelectTokensParams, "select_tokens", params_file, {"seed": seed}
     )
     sampler = read_sampler(params_file, sampler)
-    select_tokens.run(params, sampler, gaussians, tokens, ae, out, device=device, only_scene=scene)
+    select_tokens.run(
+        params, sampler, gaussians, tokens, ae, out, device=device, only_scene=scene, prune=prune
+    )
 
 
 @stage_command("answer")

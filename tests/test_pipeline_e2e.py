@@ -15,7 +15,7 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 
 
-def sh(args: list[str], cwd: Path) -> str:
+def run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
     env = {
         **os.environ,
         "DVC_NO_ANALYTICS": "1",
@@ -25,7 +25,11 @@ def sh(args: list[str], cwd: Path) -> str:
         "GIT_COMMITTER_NAME": "ci",
         "GIT_COMMITTER_EMAIL": "ci@localhost",
     }
-    done = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True)
+    return subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True)
+
+
+def sh(args: list[str], cwd: Path) -> str:
+    done = run(args, cwd)
     assert done.returncode == 0, f"{' '.join(args)} failed:\n{done.stdout}\n{done.stderr}"
     return done.stdout + done.stderr
 
@@ -128,3 +132,20 @@ def test_ablate_runs_queued_experiments_and_writes_the_tables(clone: Path):
     report = (clone / "reports" / "ablations.md").read_text()
     assert "`ablate-sampler-fps`: fps" in report and "`ablate-blocks-1`: 1 block" in report
     assert (clone / "reports" / "ablations.png").stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_a_bad_sampler_experiment_fails_without_losing_the_selection(clone: Path):
+    reproduce_once(clone)
+    selected = clone / "data" / "selected"
+    before = {p.name: p.read_bytes() for p in selected.glob("*.parquet")}
+    params = clone / "params.yaml"
+    text = params.read_text()
+    try:
+        failed = run(["dvc", "exp", "run", "-S", "sampler=nope"], clone)
+    finally:
+        params.write_text(text)  # DVC leaves the failed experiment's params in the workspace
+    assert failed.returncode != 0
+    message = "sampler must be one of entropy, fps, random, density, frames"
+    assert message in failed.stdout + failed.stderr
+    assert before and {p.name: p.read_bytes() for p in selected.glob("*.parquet")} == before

@@ -28,7 +28,7 @@ from pipeline.artifacts.selected import FRAMES, SamplerParam, selection_table
 from pipeline.artifacts.tables import write_table
 from pipeline.artifacts.tokens import TOKENS_PER_BLOCK, open_tokens
 from pipeline.autoencoder.model import WEIGHTS, load_autoencoder
-from pipeline.core.atomic import atomic_path, output_root
+from pipeline.core.atomic import atomic_path, output_root, prune_stale
 from pipeline.core.distributed import resolve_device
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, identity, is_done
@@ -111,9 +111,11 @@ def run(
     out: Path,
     device: str = "auto",
     only_scene: str | None = None,
+    prune: bool = False,
 ) -> list[Path]:
     """Write `<out>/<scene>.parquet` for every scene: Gaussians files under `gaussians_dir`,
-    or token stores under `tokens_dir` for `frames`. `ae_dir` is read for `entropy` only."""
+    or token stores under `tokens_dir` for `frames`. `ae_dir` is read for `entropy` only.
+    Selections of scenes absent from the inputs are kept, and counted, unless `prune`."""
     check(params, "select_tokens params")
     check(SamplerParam(sampler), "the sampler argument")
     timer = StageTimer("select-tokens", "scenes")
@@ -132,6 +134,8 @@ def run(
 
     written = []
     with output_root(out):
+        if only_scene is None:  # `out` persists across DVC runs
+            prune_stale([Path(out)], set(inputs), (".parquet",), "selections", prune)
         for scene, path in track(list(inputs.items()), f"selecting tokens ({sampler})"):
             target = Path(out) / f"{scene}.parquet"
             identity = input_identity(path, code_dim)
