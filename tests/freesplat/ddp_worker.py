@@ -16,17 +16,17 @@ from freesplat.wall import tiny_params
 from safetensors.torch import save_file
 from torch.nn.parallel import DistributedDataParallel
 
+from pipeline.core.distributed import process_group
 from pipeline.freesplat.data import Batch, load_scene
 from pipeline.freesplat.losses import SplatLoss
 from pipeline.freesplat.model import FreeSplat
-from pipeline.stages.train_ae import distributed
 from pipeline.stages.train_splat import step_loss
 
 
 def main(root: Path, mode: str) -> None:
     params = tiny_params()
     scene = load_scene(root / "views" / "wall0000_00.zarr", root / "targets" / "wall0000_00.zarr")
-    with distributed("cpu") as (rank, world, _):
+    with process_group("cpu") as (rank, world, _):
         torch.manual_seed(0)
         loss_fn = SplatLoss(params.loss, params.lpips_net)
         model = FreeSplat(dataclasses.replace(params.model, code_dim=scene.codes.shape[-1]))
