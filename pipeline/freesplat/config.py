@@ -1,7 +1,9 @@
 """The FreeSplat model's configuration: one dataclass, saved as JSON beside the weights.
 
 Defaults are the paper's setting (docs/freesplat.md); the demo profile in params.yaml
-shrinks the backbone, the widths and the number of depth planes.
+shrinks the backbone, the widths and the number of depth planes. `mode` picks the
+architecture: `ours` (the default, docs/freesplat.md) or `released`, the released SplatTalk
+network and forward pass that its checkpoints need (docs/released.md).
 """
 
 from __future__ import annotations
@@ -16,9 +18,12 @@ from pipeline.core.params import from_mapping, param
 class FreeSplatConfig:
     """Every width and constant of the model, grouped by the module that uses it."""
 
+    # model.build_model: `ours` (FreeSplat in model.py) or `released` (released.py)
+    mode: str = param("ours", choices=("ours", "released"))
     # encoder.py: timm backbone (features_only, strides 2..32) + full-resolution RGB skip
     backbone: str = "tf_efficientnetv2_s.in21k_ft_in1k"  # ImageNet-21k weights, as released
     pretrained: bool = True
+    depth_multiplier: float = param(1.0, gt=0)  # timm's block-count scale (1 = the model's own)
     latent_dim: int = param(64, ge=1)  # Gaussian latent f (and the RGB skip conv's width)
     # cost_volume.py: plane sweep at 1/4 resolution
     num_views: int = param(16, ge=2)  # k nearest views (itself included) -> k - 1 sources
@@ -48,7 +53,14 @@ class FreeSplatConfig:
         self.decoder_channels = tuple(self.decoder_channels)
 
     def relations(self) -> list[tuple[bool, str]]:
-        return [(self.far > self.near, f"far must be > near ({self.near:g}), not {self.far:g}")]
+        released = self.mode == "released"
+        return [
+            (self.far > self.near, f"far must be > near ({self.near:g}), not {self.far:g}"),
+            (
+                not (released and self.color_from_pixels),
+                "color_from_pixels must be false in released mode",
+            ),
+        ]
 
     def to_dict(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in vars(self).items()}

@@ -9,6 +9,7 @@ the new view's other pixels are appended.
 from __future__ import annotations
 
 import dataclasses
+from typing import Self
 
 import torch
 from torch import Tensor, nn
@@ -18,8 +19,24 @@ from pipeline.freesplat.depth import DepthOutput
 from pipeline.freesplat.geometry import backproject, project
 
 
+class Rows:
+    """A dataclass of tensors that all have N rows: select rows, concatenate, count."""
+
+    def take(self, index: Tensor) -> Self:
+        fields = dataclasses.fields(self)  # type: ignore[arg-type]
+        return type(self)(*(getattr(self, f.name)[index] for f in fields))
+
+    @classmethod
+    def cat(cls, parts: list[Self]) -> Self:
+        names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+        return cls(*(torch.cat([getattr(p, n) for p in parts]) for n in names))
+
+    def __len__(self) -> int:
+        return getattr(self, dataclasses.fields(self)[0].name).shape[0]  # type: ignore[arg-type]
+
+
 @dataclasses.dataclass
-class Triplets:
+class Triplets(Rows):
     """N Gaussians before the head; every field has N rows."""
 
     means: Tensor  # [N, 3] world
@@ -30,17 +47,6 @@ class Triplets:
     footprint: Tensor  # [N] 1/fx + 1/fy of its view, pixels -> radians
     frame: Tensor  # [N, 3, 3] camera-to-world rotation of the view that created it
     rgb: Tensor  # [N, 3] colour of the pixel it came from (density-averaged when fused)
-
-    def take(self, index: Tensor) -> Triplets:
-        return Triplets(*(getattr(self, f.name)[index] for f in dataclasses.fields(self)))
-
-    @staticmethod
-    def cat(parts: list[Triplets]) -> Triplets:
-        names = [f.name for f in dataclasses.fields(Triplets)]
-        return Triplets(*(torch.cat([getattr(p, n) for p in parts]) for n in names))
-
-    def __len__(self) -> int:
-        return self.means.shape[0]
 
 
 def view_triplets(

@@ -57,12 +57,13 @@ def camera_distance(c2w: Tensor) -> Tensor:
     return torch.cdist(centres, centres) + angle
 
 
-def matrix_to_quaternion(rot: Tensor) -> Tensor:
-    """Rotation matrices [..., 3, 3] -> unit quaternions [..., 4] (wxyz, w >= 0); no gradient.
+def matrix_to_quaternion(rot: Tensor, grad: bool = False) -> Tensor:
+    """Rotation matrices [..., 3, 3] -> unit quaternions [..., 4] (wxyz, w >= 0); a gradient
+    only with `grad`.
 
     Shepperd's method: build the candidate from the largest of w, x, y, z for stability.
     """
-    m = rot.detach()
+    m = rot if grad else rot.detach()
     m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
     candidates = torch.stack(
         [

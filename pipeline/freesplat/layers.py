@@ -30,3 +30,32 @@ def upsample_to(x: Tensor, like: Tensor) -> Tensor:
     return torch.nn.functional.interpolate(
         x, size=like.shape[-2:], mode="bilinear", align_corners=False
     )
+
+
+class ReleasedBlock(nn.Module):
+    """SimpleRecon's BasicBlock as the released SplatTalk builds it (released mode).
+
+    Like `BasicBlock`, but the shortcut (`downsample`) is a 1x1 conv for a width change and
+    a 3x3 conv (padding 1) for stride 2; the names are the released checkpoint's.
+    """
+
+    def __init__(self, c_in: int, c_out: int, stride: int = 1):
+        super().__init__()
+        self.conv1 = conv3x3(c_in, c_out, stride)
+        self.conv2 = conv3x3(c_out, c_out)
+        self.act = nn.LeakyReLU(0.2)
+        self.downsample: nn.Module | None = None
+        if c_in != c_out or stride != 1:
+            k = 1 if stride == 1 else 3
+            self.downsample = nn.Sequential(
+                nn.Conv2d(c_in, c_out, k, stride=stride, padding=k // 2)
+            )
+
+    def forward(self, x: Tensor) -> Tensor:
+        identity = x if self.downsample is None else self.downsample(x)
+        return self.act(self.conv2(self.act(self.conv1(x))) + identity)
+
+
+def upsample2(x: Tensor) -> Tensor:
+    """x2 bilinear upsampling, align_corners=False (SimpleRecon's `upsample`)."""
+    return torch.nn.functional.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False)

@@ -21,6 +21,7 @@ from pipeline.freesplat.encoder import ImageEncoder
 from pipeline.freesplat.fusion import TripletFusion, view_triplets
 from pipeline.freesplat.gaussian_head import GaussianHead, Gaussians
 from pipeline.freesplat.geometry import scale_intrinsics
+from pipeline.freesplat.released import ReleasedFreeSplat
 
 WEIGHTS = "model.safetensors"
 CONFIG = "config.json"
@@ -53,7 +54,15 @@ class FreeSplat(nn.Module):
         return self.head(fused), depth.depth
 
 
-def save_model(model: FreeSplat, out: Path) -> None:
+SplatModel = FreeSplat | ReleasedFreeSplat
+
+
+def build_model(cfg: FreeSplatConfig) -> SplatModel:
+    """The architecture `cfg.mode` names, randomly initialised (backbone as `cfg.pretrained`)."""
+    return ReleasedFreeSplat(cfg) if cfg.mode == "released" else FreeSplat(cfg)
+
+
+def save_model(model: SplatModel, out: Path) -> None:
     """`model.safetensors` + `config.json` in the folder `out`."""
     out.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
@@ -61,13 +70,13 @@ def save_model(model: FreeSplat, out: Path) -> None:
     (out / CONFIG).write_text(json.dumps(model.cfg.to_dict(), indent=2) + "\n")
 
 
-def load_model(folder: Path, device: torch.device | str = "cpu") -> FreeSplat:
+def load_model(folder: Path, device: torch.device | str = "cpu") -> SplatModel:
     """The model saved by `save_model` (the backbone is built without downloading weights);
     a garbled config.json, a truncated or foreign weights file is a one-line `InputError`."""
     values = read_json_object(folder / CONFIG)
     try:
         cfg = FreeSplatConfig.from_dict({**values, "pretrained": False}, str(folder / CONFIG))
-        model = FreeSplat(cfg)
+        model = build_model(cfg)
     except (TypeError, ValueError) as err:  # values of the wrong type or size
         raise InputError(folder / CONFIG, f"not a splat model config ({first_line(err)})") from err
     model.load_state_dict(load_weights(folder / WEIGHTS))

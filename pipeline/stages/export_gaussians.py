@@ -38,7 +38,7 @@ from pipeline.core.progress import StageTimer, track
 from pipeline.core.torch_setup import set_torch_threads
 from pipeline.freesplat import gaussian_head
 from pipeline.freesplat.data import context_indices
-from pipeline.freesplat.model import CONFIG, WEIGHTS, FreeSplat, load_model
+from pipeline.freesplat.model import CONFIG, WEIGHTS, SplatModel, load_model
 from pipeline.freesplat.previews import preview_image, write_preview
 from pipeline.freesplat.render import render, sh_basis
 
@@ -56,7 +56,7 @@ class ExportGaussiansParams:
     threads: int = param(0, ge=0)  # torch intra-op threads, 0 = torch's default; demo: 1
 
 
-def load_splat_model(folder: Path, device: torch.device) -> tuple[FreeSplat, str]:
+def load_splat_model(folder: Path, device: torch.device) -> tuple[SplatModel, str]:
     """The trained model in eval mode and the SHA-256 of its weights file."""
     folder = Path(folder)
     missing = [name for name in (WEIGHTS, CONFIG) if not (folder / name).is_file()]

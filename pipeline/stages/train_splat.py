@@ -38,7 +38,7 @@ from pipeline.freesplat.checkpoint import latest_state, load_checkpoint, save_ch
 from pipeline.freesplat.config import FreeSplatConfig
 from pipeline.freesplat.data import Batch, Scene, context_indices, load_scenes, sample_batch
 from pipeline.freesplat.losses import BACKBONE_WEIGHTS, LossWeights, SplatLoss
-from pipeline.freesplat.model import FreeSplat, save_model
+from pipeline.freesplat.model import SplatModel, build_model, save_model
 from pipeline.freesplat.render import render
 
 
@@ -110,7 +110,7 @@ def step_loss(
 
 @torch.no_grad()
 def evaluate(
-    model: FreeSplat, loss_fn: SplatLoss, scenes: list[Scene], params: TrainSplatParams
+    model: SplatModel, loss_fn: SplatLoss, scenes: list[Scene], params: TrainSplatParams
 ) -> dict[str, float]:
     """Per scene: fixed context views, `eval_targets` rendered views, and depth abs-rel of the
     context views against the stored depth (where there is some); means over scenes."""
@@ -187,7 +187,7 @@ def run(
         scenes = [s.to(target) for s in scenes_cpu]
         seed_everything(params.seed)
         loss_fn = SplatLoss(params.loss, params.lpips_net).to(target)
-        model = FreeSplat(cfg).to(target)
+        model = build_model(cfg).to(target)
         trained = DistributedDataParallel(model) if world > 1 else model
         optimizer = torch.optim.Adam(model.parameters(), lr=params.lr)
         scheduler = torch.optim.lr_scheduler.OneCycleLR(
