@@ -264,6 +264,26 @@ def train_splat_command(
         raise typer.Exit(1) from err
 
 
+@stage_command("import-checkpoint")
+def import_checkpoint_command(
+    splattalk: Annotated[Path, typer.Option(help="the released SplatTalk Lightning .ckpt")],
+    autoencoder: Annotated[
+        Path, typer.Option(help="the released autoencoder best_ckpt.pth (nn.DataParallel)")
+    ],
+    out_splat: Annotated[Path, typer.Option(help="the 3D model folder to write")] = Path(
+        "data/splat"
+    ),
+    out_ae: Annotated[Path, typer.Option(help="the autoencoder folder to write")] = Path("data/ae"),
+    num_views: Annotated[
+        int, typer.Option(help="cost-volume window, itself included (released: 16)")
+    ] = 16,
+) -> None:
+    """Convert the released checkpoints to our model folders (not a DAG stage; docs/released.md)."""
+    from pipeline.stages import import_checkpoint
+
+    import_checkpoint.run(splattalk, autoencoder, out_splat, out_ae, num_views)
+
+
 @stage_command("score")
 def score_command(
     dataset: Annotated[str, typer.Option(help="scanqa | sqa3d | msqa")],

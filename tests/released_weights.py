@@ -79,3 +79,51 @@ def released_keys(name: str) -> dict[str, tuple[int, ...]]:
 
 def rule_state(shapes: dict[str, tuple[int, ...]]) -> dict[str, torch.Tensor]:
     return {key: rule_tensor(key, shape) for key, shape in shapes.items()}
+
+
+def small_encoder_keys(num_views: int) -> dict[str, tuple[int, ...]]:
+    """The released key list of the fixtures' small encoder (487 keys): the converted
+    model's keys under `encoder.`, plus the keys the conversion drops, with the shapes of
+    `encoder_released_keys.tsv` (the candidate-dependent ramp at 16 planes)."""
+    from pipeline.freesplat.config import FreeSplatConfig
+    from pipeline.freesplat.released import ReleasedFreeSplat
+
+    cfg = FreeSplatConfig(mode="released", pretrained=False, depth_multiplier=0.06,
+                          num_views=num_views, num_planes=16, depth_candidates=16)  # fmt: skip
+    shapes = {
+        f"encoder.{k}": tuple(v.shape) for k, v in ReleasedFreeSplat(cfg).state_dict().items()
+    }
+    full = released_keys("encoder")
+    dropped = [
+        k for k in full if re.match(r"encoder\.(weight_embedding|high_resolution_skip\.[1-4])\.", k)
+    ]
+    shapes.update({k: full[k] for k in dropped})
+    shapes["encoder.cost_volume.linear_ramp_1d11"] = (1, 16, 1, 1)
+    shapes["encoder.cost_volume.backprojector.pix_coords_13N"] = full[
+        "encoder.cost_volume.backprojector.pix_coords_13N"
+    ]
+    shapes["encoder.cost_volume.projector.eps"] = full["encoder.cost_volume.projector.eps"]
+    return shapes
+
+
+def lightning_checkpoint(state: dict[str, torch.Tensor]) -> dict:
+    """A Lightning-style checkpoint around `state`, with the other entries Lightning writes
+    (plain data: counters, loop and callback state, Adam and OneCycleLR states)."""
+    first = next(v for v in state.values() if v.is_floating_point())
+    param = torch.nn.Parameter(first.clone())
+    optimizer = torch.optim.Adam([param], lr=1e-4)
+    param.grad = torch.ones_like(param)
+    optimizer.step()
+    scheduler = torch.optim.lr_scheduler.OneCycleLR(optimizer, max_lr=1e-4, total_steps=10)
+    return {
+        "epoch": 75,
+        "global_step": 44700,
+        "pytorch-lightning_version": "2.0.0",
+        "state_dict": state,
+        "loops": {"fit_loop": {"state_dict": {}, "epoch_progress": {"total": {"ready": 76}}}},
+        "callbacks": {
+            "ModelCheckpoint{'monitor': None}": {"best_model_path": "", "best_model_score": None}
+        },
+        "optimizer_states": [optimizer.state_dict()],
+        "lr_schedulers": [scheduler.state_dict()],
+    }

@@ -1,12 +1,16 @@
-"""Reading weights files (safetensors) and the JSON configs beside them, with one-line errors.
+"""Reading weights files (safetensors, and foreign torch pickles without running them) and
+the JSON configs beside them, with one-line errors.
 
 A truncated, garbled or foreign file is bad input: `InputError(<the file>, <problem>)`,
-never a traceback from the safetensors or JSON parser.
+never a traceback from the safetensors, pickle or JSON parser.
 """
 
 from __future__ import annotations
 
 import json
+import pickle
+import re
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -50,3 +54,47 @@ def load_weights(path: Path | str, device: torch.device | str = "cpu") -> dict[s
         return load_file(str(path), device=str(device))
     except SafetensorError as err:
         raise InputError(path, f"not a readable safetensors file ({first_line(err)})") from err
+
+
+# Globals a torch pickle may name beyond what `torch.load(weights_only=True)` already takes
+# (tensors, storages, dtypes, OrderedDict, builtin containers and scalars): none.
+ALLOWED_GLOBALS: tuple[Any, ...] = ()
+
+
+def load_torch_pickle(path: Path | str) -> Any:
+    """The content of a `torch.save` file, read with `weights_only=True` and the allow-list
+    above: a pickle that names any other global (a class, `os.system`...) is refused with an
+    `InputError` naming it, before anything in it runs."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "checkpoint not found")
+    try:
+        with torch.serialization.safe_globals(list(ALLOWED_GLOBALS)):
+            return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        named = re.search(r"GLOBAL ([\w.]+)", str(err))
+        what = f"the global {named.group(1)}" if named else "an object outside the allow-list"
+        raise InputError(path, f"refused: the pickle names {what} (weights-only load)") from err
+    except (RuntimeError, OSError, EOFError, ValueError) as err:
+        raise InputError(path, f"not a readable torch checkpoint ({first_line(err)})") from err
+
+
+def check_state_keys(
+    path: Path | str, state: Mapping[str, torch.Tensor], expected: Mapping[str, torch.Tensor]
+) -> None:
+    """A one-line `InputError` naming the file unless `state` has exactly the keys and
+    shapes of `expected`: counts and the first few missing, unexpected and misshapen keys."""
+    missing = [k for k in expected if k not in state]
+    unexpected = [k for k in state if k not in expected]
+    shapes = [
+        f"{k} {list(state[k].shape)} != {list(v.shape)}"
+        for k, v in expected.items()
+        if k in state and state[k].shape != v.shape
+    ]
+    problems = [
+        f"{len(items)} {what} ({', '.join(items[:3])}{', ...' if len(items) > 3 else ''})"
+        for items, what in ((missing, "missing"), (unexpected, "unexpected"), (shapes, "misshapen"))
+        if items
+    ]
+    if problems:
+        raise InputError(path, "keys do not map one to one: " + "; ".join(problems))

@@ -98,4 +98,3 @@ def quaternion_multiply(a: Tensor, b: Tensor) -> Tensor:
         ],
         dim=-1,
     )
-

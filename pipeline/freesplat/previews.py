@@ -67,4 +67,3 @@ def write_preview(path: Path, image: np.ndarray, fingerprint: str) -> None:
     info = PngImagePlugin.PngInfo()
     info.add_text("fingerprint", fingerprint)
     Image.fromarray(image).save(path, format="PNG", pnginfo=info)
-

@@ -147,9 +147,7 @@ def run(
                 skipped += 1
                 continue
             if model is None:
-                model = VLM.load(
-                    params.model, params.revision, torch_device, params.dtype
-                )
+                model = VLM.load(params.model, params.revision, torch_device, params.dtype)
             size = tuple(views["rgb_vlm"].shape[1:3])
             if size != (model.image_size, model.image_size):
                 raise InputError(

@@ -36,8 +36,9 @@ def _write_text(path: Path, text: str) -> None:
         tmp.write_text(text)
 
 
-def _write_qa(params: SynthParams, split: str, scenes: list[tuple[int, Scene]], qa_out: Path
-              ) -> int:
+def _write_qa(
+    params: SynthParams, split: str, scenes: list[tuple[int, Scene]], qa_out: Path
+) -> int:
     """The four QA files of one split; returns how many questions they hold."""
     k = params.questions_per_scene
     scanqa, sqa_questions, sqa_annotations, msqa = [], [], [], []
@@ -67,29 +68,45 @@ def run(params: SynthParams, scenes_out: Path, qa_out: Path, splits_out: Path) -
     check(params, "synth params")
     timer = StageTimer("synth", "scenes")
     counts = {"train": params.n_train_scenes, "val": params.n_val_scenes}
-    indices = {"train": range(counts["train"]),
-               "val": range(counts["train"], counts["train"] + counts["val"])}
-    color = Camera(intrinsics(params.fov_deg, params.color_width, params.color_height),
-                   params.color_width, params.color_height)
-    depth = Camera(intrinsics(params.fov_deg, params.depth_width, params.depth_height),
-                   params.depth_width, params.depth_height)
+    indices = {
+        "train": range(counts["train"]),
+        "val": range(counts["train"], counts["train"] + counts["val"]),
+    }
+    color = Camera(
+        intrinsics(params.fov_deg, params.color_width, params.color_height),
+        params.color_width,
+        params.color_height,
+    )
+    depth = Camera(
+        intrinsics(params.fov_deg, params.depth_width, params.depth_height),
+        params.depth_width,
+        params.depth_height,
+    )
     scenes: dict[str, list[tuple[int, Scene]]] = {split: [] for split in SPLITS}
     with atomic_path(scenes_out) as tmp:
         tmp.mkdir()
         jobs = [(split, index) for split in SPLITS for index in indices[split]]
         for split, index in track(jobs, "synth: rendering scenes"):
             scene = generate_scene(
-                scene_id(index), scene_rng(params.seed, index, LAYOUT),
+                scene_id(index),
+                scene_rng(params.seed, index, LAYOUT),
                 (params.room_size_min, params.room_size_max),
                 (params.room_height_min, params.room_height_max),
-                (params.objects_min, params.objects_max), params.stack_probability)
-            poses = sweep(scene, scene_rng(params.seed, index, CAMERAS), params.frames_per_scene,
-                          (params.camera_height_min, params.camera_height_max))
+                (params.objects_min, params.objects_max),
+                params.stack_probability,
+            )
+            poses = sweep(
+                scene,
+                scene_rng(params.seed, index, CAMERAS),
+                params.frames_per_scene,
+                (params.camera_height_min, params.camera_height_max),
+            )
             write_scene(tmp / scene.scene_id, scene, poses, color, depth, params.jpeg_quality)
             scenes[split].append((index, scene))
     n_questions = sum(_write_qa(params, split, scenes[split], qa_out) for split in SPLITS)
     for split in SPLITS:
         ids = "".join(f"{scene.scene_id}\n" for _, scene in scenes[split])
         _write_text(splits_out / f"scannetv2_{split}.txt", ids)
-    timer.summary(sum(counts.values()),
-                  f"{params.frames_per_scene} frames each, {n_questions} questions")
+    timer.summary(
+        sum(counts.values()), f"{params.frames_per_scene} frames each, {n_questions} questions"
+    )

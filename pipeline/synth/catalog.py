@@ -26,14 +26,17 @@ KINDS: tuple[ObjectKind, ...] = (
     ObjectKind("sofa", "sofas", "box", (1.6, 0.8, 0.75), (2.1, 0.95, 0.9), 1.0, 1),
     ObjectKind("table", "tables", "box", (0.9, 0.6, 0.7), (1.4, 0.9, 0.78), 2.0, 2, support=True),
     ObjectKind("desk", "desks", "box", (1.0, 0.5, 0.72), (1.4, 0.7, 0.78), 1.0, 2, support=True),
-    ObjectKind("cabinet", "cabinets", "box", (0.5, 0.4, 0.8), (0.9, 0.55, 1.0), 1.0, 2,
-               support=True),
+    ObjectKind(
+        "cabinet", "cabinets", "box", (0.5, 0.4, 0.8), (0.9, 0.55, 1.0), 1.0, 2, support=True
+    ),
     ObjectKind("chair", "chairs", "box", (0.42, 0.42, 0.8), (0.5, 0.5, 0.95), 3.0, 6),
-    ObjectKind("trash can", "trash cans", "cylinder", (0.25, 0.25, 0.35), (0.35, 0.35, 0.55),
-               1.0, 2),
+    ObjectKind(
+        "trash can", "trash cans", "cylinder", (0.25, 0.25, 0.35), (0.35, 0.35, 0.55), 1.0, 2
+    ),
     ObjectKind("box", "boxes", "box", (0.25, 0.25, 0.2), (0.4, 0.4, 0.35), 1.0, 3, small=True),
-    ObjectKind("lamp", "lamps", "cylinder", (0.16, 0.16, 0.3), (0.24, 0.24, 0.45), 1.0, 2,
-               small=True),
+    ObjectKind(
+        "lamp", "lamps", "cylinder", (0.16, 0.16, 0.3), (0.24, 0.24, 0.45), 1.0, 2, small=True
+    ),
     ObjectKind("ball", "balls", "sphere", (0.18, 0.18, 0.18), (0.3, 0.3, 0.3), 1.0, 3, small=True),
 )
 

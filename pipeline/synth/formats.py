@@ -17,11 +17,16 @@ from pipeline.synth.scene_graph import Scene
 
 SQA3D_INFO = {
     "description": "Synthetic SplatTalk rooms in the layout of SQA3D v1.0 (balanced).",
-    "url": "", "version": "1.0", "year": 2025, "contributor": "SplatTalk synth stage",
+    "url": "",
+    "version": "1.0",
+    "year": 2025,
+    "contributor": "SplatTalk synth stage",
     "date_created": "",  # left empty: no timestamps, so reruns are byte-identical
 }
-SQA3D_LICENSE = {"url": "http://creativecommons.org/licenses/by/4.0/",
-                 "name": "Creative Commons Attribution 4.0 International License"}
+SQA3D_LICENSE = {
+    "url": "http://creativecommons.org/licenses/by/4.0/",
+    "name": "Creative Commons Attribution 4.0 International License",
+}
 SPLIT_CODE = {"train": 1, "val": 2}  # leading digit of SQA3D integer question ids
 
 
@@ -36,23 +41,41 @@ def _pair_kind(pair: tuple[Situation, q.QA]) -> str:
 def scanqa_records(scene: Scene, split: str, rng: np.random.Generator, k: int) -> list[dict]:
     """ScanQA records; question_id `{split}-{scene id without _00}-{n}` as in the real files."""
     style = q.SCANQA
-    qas = [*q.color_qas(scene, style), *q.count_qas(scene, style, rng), *q.exist_qas(scene, rng),
-           *q.stack_qas(scene, style), *q.next_to_qas(scene, style)]
+    qas = [
+        *q.color_qas(scene, style),
+        *q.count_qas(scene, style, rng),
+        *q.exist_qas(scene, rng),
+        *q.stack_qas(scene, style),
+        *q.next_to_qas(scene, style),
+    ]
     stem = scene.scene_id.split("_")[0]
-    return [{"answers": list(qa.answers), "object_ids": [o.id for o in qa.objects],
-             "object_names": [o.label for o in qa.objects], "question": qa.question,
-             "question_id": f"{split}-{stem}-{n}", "scene_id": scene.scene_id}
-            for n, qa in enumerate(q.pick(qas, k, rng, _kind))]
+    return [
+        {
+            "answers": list(qa.answers),
+            "object_ids": [o.id for o in qa.objects],
+            "object_names": [o.label for o in qa.objects],
+            "question": qa.question,
+            "question_id": f"{split}-{stem}-{n}",
+            "scene_id": scene.scene_id,
+        }
+        for n, qa in enumerate(q.pick(qas, k, rng, _kind))
+    ]
 
 
 def _situated(scene: Scene, style: q.Style, sit: Situation) -> list[q.QA]:
-    return [*q.facing_color_qas(scene, style, sit), *q.side_qas(scene, style, sit),
-            *q.behind_count_qas(scene, style, sit), *q.closer_qas(scene, style, sit),
-            *q.anchor_top_qas(scene, style, sit), *q.turn_qas(scene, style, sit)]
+    return [
+        *q.facing_color_qas(scene, style, sit),
+        *q.side_qas(scene, style, sit),
+        *q.behind_count_qas(scene, style, sit),
+        *q.closer_qas(scene, style, sit),
+        *q.anchor_top_qas(scene, style, sit),
+        *q.turn_qas(scene, style, sit),
+    ]
 
 
-def _pairs(scene: Scene, style: q.Style, sits: list[Situation], unsituated: list[q.QA]
-           ) -> list[tuple[Situation, q.QA]]:
+def _pairs(
+    scene: Scene, style: q.Style, sits: list[Situation], unsituated: list[q.QA]
+) -> list[tuple[Situation, q.QA]]:
     """Each situation with its own situated QAs; the situation-free QAs dealt out round-robin."""
     if not sits:
         return []
@@ -65,13 +88,23 @@ def _sqa3d_situation(scene: Scene, sit: Situation) -> tuple[str, list[str]]:
     """The situation text and two paraphrases; the target goes by its shortest unique name."""
     anchor = f"the {sit.anchor.color} {sit.anchor.label}"
     target = q.SQA3D.refer(scene, sit.target)
-    return (f"I am standing by {anchor} facing {target}.",
-            [f"{anchor[0].upper()}{anchor[1:]} is right beside me and {target} is in front of me.",
-             f"I stopped next to {anchor} and looked at {target}."])
+    return (
+        f"I am standing by {anchor} facing {target}.",
+        [
+            f"{anchor[0].upper()}{anchor[1:]} is right beside me and {target} is in front of me.",
+            f"I stopped next to {anchor} and looked at {target}.",
+        ],
+    )
 
 
-def sqa3d_records(scene: Scene, scene_index: int, split: str, sits: list[Situation],
-                  rng: np.random.Generator, k: int) -> tuple[list[dict], list[dict]]:
+def sqa3d_records(
+    scene: Scene,
+    scene_index: int,
+    split: str,
+    sits: list[Situation],
+    rng: np.random.Generator,
+    k: int,
+) -> tuple[list[dict], list[dict]]:
     """SQA3D question and annotation records (joined on integer question_id)."""
     style = q.SQA3D
     pairs = _pairs(scene, style, sits, list(q.count_qas(scene, style, rng)))
@@ -79,50 +112,86 @@ def sqa3d_records(scene: Scene, scene_index: int, split: str, sits: list[Situati
     for n, (sit, qa) in enumerate(q.pick(pairs, k, rng, _pair_kind)):
         qid = SPLIT_CODE[split] * 10**8 + scene_index * 10**4 + n
         text, alternatives = _sqa3d_situation(scene, sit)
-        questions.append({"scene_id": scene.scene_id, "situation": text,
-                          "alternative_situation": alternatives, "question": qa.question,
-                          "question_id": qid})
+        questions.append(
+            {
+                "scene_id": scene.scene_id,
+                "situation": text,
+                "alternative_situation": alternatives,
+                "question": qa.question,
+                "question_id": qid,
+            }
+        )
         half = sit.yaw / 2  # rotation about +z taking +x to the facing direction
-        annotations.append({
-            "scene_id": scene.scene_id, "question_type": "N/A", "answer_type": "other",
-            "question_id": qid,
-            "answers": [{"answer": qa.answers[0], "answer_confidence": "yes", "answer_id": 1}],
-            "position": {"x": sit.position[0], "y": sit.position[1], "z": 0.0},
-            "rotation": {"_x": 0.0, "_y": 0.0, "_z": round(math.sin(half), 6),
-                         "_w": round(math.cos(half), 6)},
-        })
+        annotations.append(
+            {
+                "scene_id": scene.scene_id,
+                "question_type": "N/A",
+                "answer_type": "other",
+                "question_id": qid,
+                "answers": [{"answer": qa.answers[0], "answer_confidence": "yes", "answer_id": 1}],
+                "position": {"x": sit.position[0], "y": sit.position[1], "z": 0.0},
+                "rotation": {
+                    "_x": 0.0,
+                    "_y": 0.0,
+                    "_z": round(math.sin(half), 6),
+                    "_w": round(math.cos(half), 6),
+                },
+            }
+        )
     return questions, annotations
 
 
 def sqa3d_files(questions: list[dict], annotations: list[dict]) -> tuple[dict, dict]:
     """The two SQA3D files with their real wrapper keys."""
-    wrapper = {"info": SQA3D_INFO, "license": SQA3D_LICENSE, "data_type": "scannet",
-               "data_subtype": "v2"}
-    return ({**wrapper, "task_type": "Situated question answering", "questions": questions},
-            {**wrapper, "annotations": annotations})
+    wrapper = {
+        "info": SQA3D_INFO,
+        "license": SQA3D_LICENSE,
+        "data_type": "scannet",
+        "data_subtype": "v2",
+    }
+    return (
+        {**wrapper, "task_type": "Situated question answering", "questions": questions},
+        {**wrapper, "annotations": annotations},
+    )
 
 
 def _msqa_situation(scene: Scene, sit: Situation) -> str:
-    text = (f"I am standing by the {sit.anchor.color} {q.placeholder(sit.anchor)}, "
-            f"facing the {q.placeholder(sit.target)}.")
+    text = (
+        f"I am standing by the {sit.anchor.color} {q.placeholder(sit.anchor)}, "
+        f"facing the {q.placeholder(sit.target)}."
+    )
     for hour in (3, 9):  # mention what is clearly at my right / left, if anything
         if obj := relations.only_object_at(scene, sit, hour):
             text += f" There is a {obj.color} {q.placeholder(obj)} at my {hour} o'clock."
     return text
 
 
-def msqa_records(scene: Scene, sits: list[Situation], rng: np.random.Generator, k: int
-                 ) -> list[dict]:
+def msqa_records(
+    scene: Scene, sits: list[Situation], rng: np.random.Generator, k: int
+) -> list[dict]:
     """MSQA records without `index` (numbered per file by the caller)."""
     style = q.MSQA
-    unsituated = [*q.color_qas(scene, style), *q.count_qas(scene, style, rng),
-                  *q.exist_qas(scene, rng), *q.stack_qas(scene, style),
-                  *q.next_to_qas(scene, style), *q.affordance_qas(scene),
-                  *q.description_qas(scene, style), *q.room_type_qas(scene)]
+    unsituated = [
+        *q.color_qas(scene, style),
+        *q.count_qas(scene, style, rng),
+        *q.exist_qas(scene, rng),
+        *q.stack_qas(scene, style),
+        *q.next_to_qas(scene, style),
+        *q.affordance_qas(scene),
+        *q.description_qas(scene, style),
+        *q.room_type_qas(scene),
+    ]
     pairs = _pairs(scene, style, sits, unsituated)
     pairs += [(sit, qa) for sit in sits for qa in q.clock_qas(scene, sit)]
-    return [{"scan_id": scene.scene_id, "situation": _msqa_situation(scene, sit),
-             "question": qa.question, "answers": list(qa.answers),
-             "location": [sit.position[0], sit.position[1], 0.0],
-             "orientation": [sit.facing[0], sit.facing[1], 0.0], "type": qa.kind}
-            for sit, qa in q.pick(pairs, k, rng, _pair_kind)]
+    return [
+        {
+            "scan_id": scene.scene_id,
+            "situation": _msqa_situation(scene, sit),
+            "question": qa.question,
+            "answers": list(qa.answers),
+            "location": [sit.position[0], sit.position[1], 0.0],
+            "orientation": [sit.facing[0], sit.facing[1], 0.0],
+            "type": qa.kind,
+        }
+        for sit, qa in q.pick(pairs, k, rng, _pair_kind)
+    ]

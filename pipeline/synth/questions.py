@@ -20,14 +20,36 @@ from pipeline.synth.catalog import KIND_BY_LABEL, KINDS, PALETTE
 from pipeline.synth.relations import Situation
 from pipeline.synth.scene_graph import Scene, SceneObject
 
-NUMBER_WORDS = ("zero", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine",
-                "ten", "eleven", "twelve", "thirteen", "fourteen", "fifteen", "sixteen")
+NUMBER_WORDS = (
+    "zero",
+    "one",
+    "two",
+    "three",
+    "four",
+    "five",
+    "six",
+    "seven",
+    "eight",
+    "nine",
+    "ten",
+    "eleven",
+    "twelve",
+    "thirteen",
+    "fourteen",
+    "fifteen",
+    "sixteen",
+)
 CLOSER_MARGIN = 0.6  # metres by which one object must be nearer for "which is closer"
 TURN_BACK = 160.0  # degrees beyond which the way to turn is "back"
 T = TypeVar("T")
 
-AFFORDANCES = {"sleep on": "bed", "throw trash into": "trash can", "turn on for light": "lamp",
-               "play catch with": "ball", "store clothes in": "cabinet"}
+AFFORDANCES = {
+    "sleep on": "bed",
+    "throw trash into": "trash can",
+    "turn on for light": "lamp",
+    "play catch with": "ball",
+    "store clothes in": "cabinet",
+}
 
 
 @dataclass(frozen=True)
@@ -84,6 +106,7 @@ def _object_answers(obj: SceneObject) -> tuple[str, ...]:
 
 # Scene-level templates -----------------------------------------------------------------------
 
+
 def color_qas(scene: Scene, style: Style) -> Iterator[QA]:
     """The colour of each object that can be named without saying its colour."""
     for obj in scene.objects:
@@ -99,8 +122,9 @@ def count_qas(scene: Scene, style: Style, rng: np.random.Generator) -> Iterator[
     for label in asked:
         plural = KIND_BY_LABEL[label].plural
         objs = tuple(o for o in scene.objects if o.label == label)
-        yield QA("counting", f"How many {plural} are in the room?", (style.number(len(objs)),),
-                 objs)
+        yield QA(
+            "counting", f"How many {plural} are in the room?", (style.number(len(objs)),), objs
+        )
 
 
 def exist_qas(scene: Scene, rng: np.random.Generator) -> Iterator[QA]:
@@ -109,25 +133,37 @@ def exist_qas(scene: Scene, rng: np.random.Generator) -> Iterator[QA]:
         objs = [o for o in scene.objects if o.label == label]
         colors = sorted({o.color for o in objs})
         for color in colors:
-            yield QA("existence", f"Is there {_a(color)} {color} {label} in the room?", ("yes",),
-                     tuple(o for o in objs if o.color == color))
+            yield QA(
+                "existence",
+                f"Is there {_a(color)} {color} {label} in the room?",
+                ("yes",),
+                tuple(o for o in objs if o.color == color),
+            )
         missing = [c for c in PALETTE if c not in colors]
         color = missing[int(rng.integers(len(missing)))]
         yield QA("existence", f"Is there {_a(color)} {color} {label} in the room?", ("no",), ())
 
 
 def stack_qas(scene: Scene, style: Style) -> Iterator[QA]:
-    """"What is on top of X" and "What is X standing on" for every stack."""
+    """ "What is on top of X" and "What is X standing on" for every stack."""
     for small in scene.objects:
         support = relations.support_of(scene, small)
         if support is None:
             continue
         if ref := style.refer(scene, support):
-            yield QA("spatial relationship", f"What is on top of {ref}?", _object_answers(small),
-                     (support, small))
+            yield QA(
+                "spatial relationship",
+                f"What is on top of {ref}?",
+                _object_answers(small),
+                (support, small),
+            )
         if ref := style.refer(scene, small):
-            yield QA("spatial relationship", f"What is {ref} standing on?",
-                     _object_answers(support), (small, support))
+            yield QA(
+                "spatial relationship",
+                f"What is {ref} standing on?",
+                _object_answers(support),
+                (small, support),
+            )
 
 
 def next_to_qas(scene: Scene, style: Style) -> Iterator[QA]:
@@ -164,10 +200,12 @@ def room_type_qas(scene: Scene) -> Iterator[QA]:
 
 # Situated templates (the agent of a Situation) -----------------------------------------------
 
+
 def facing_color_qas(scene: Scene, style: Style, sit: Situation) -> Iterator[QA]:
     if ref := style.refer_plain(scene, sit.target):
-        yield QA("attribute", f"What color is {ref} in front of me?", (sit.target.color,),
-                 (sit.target,))
+        yield QA(
+            "attribute", f"What color is {ref} in front of me?", (sit.target.color,), (sit.target,)
+        )
 
 
 def side_qas(scene: Scene, style: Style, sit: Situation) -> Iterator[QA]:
@@ -175,8 +213,9 @@ def side_qas(scene: Scene, style: Style, sit: Situation) -> Iterator[QA]:
     for obj in scene.objects:
         ref, where = style.refer(scene, obj), relations.side(sit, obj)
         if ref and where and obj.id != sit.anchor.id:
-            yield QA("spatial relationship", f"Is {ref} on my left or on my right?", (where,),
-                     (obj,))
+            yield QA(
+                "spatial relationship", f"Is {ref} on my left or on my right?", (where,), (obj,)
+            )
 
 
 def behind_count_qas(scene: Scene, style: Style, sit: Situation) -> Iterator[QA]:
@@ -185,8 +224,12 @@ def behind_count_qas(scene: Scene, style: Style, sit: Situation) -> Iterator[QA]
         n = relations.count_behind(scene, sit, label)
         if n is not None:
             objs = tuple(o for o in scene.objects if o.label == label)
-            yield QA("counting", f"How many {KIND_BY_LABEL[label].plural} are behind me?",
-                     (style.number(n),), objs)
+            yield QA(
+                "counting",
+                f"How many {KIND_BY_LABEL[label].plural} are behind me?",
+                (style.number(n),),
+                objs,
+            )
 
 
 def closer_qas(scene: Scene, style: Style, sit: Situation) -> Iterator[QA]:
@@ -196,15 +239,23 @@ def closer_qas(scene: Scene, style: Style, sit: Situation) -> Iterator[QA]:
         name_a, name_b = relations.name(scene, a), relations.name(scene, b)
         da, db = sit.distance(a), sit.distance(b)
         if ref_a and ref_b and name_a and name_b and abs(da - db) >= CLOSER_MARGIN:
-            yield QA("spatial relationship", f"Which is closer to me, {ref_a} or {ref_b}?",
-                     (name_a if da < db else name_b,), (a, b))
+            yield QA(
+                "spatial relationship",
+                f"Which is closer to me, {ref_a} or {ref_b}?",
+                (name_a if da < db else name_b,),
+                (a, b),
+            )
 
 
 def anchor_top_qas(scene: Scene, style: Style, sit: Situation) -> Iterator[QA]:
     top, ref = relations.stacked_on(scene, sit.anchor), style.refer(scene, sit.anchor)
     if top and ref:
-        yield QA("spatial relationship", f"What is on top of {ref} next to me?",
-                 _object_answers(top), (sit.anchor, top))
+        yield QA(
+            "spatial relationship",
+            f"What is on top of {ref} next to me?",
+            _object_answers(top),
+            (sit.anchor, top),
+        )
 
 
 def turn_qas(scene: Scene, style: Style, sit: Situation) -> Iterator[QA]:
@@ -231,6 +282,7 @@ def pick(items: list[T], k: int, rng: np.random.Generator, kind: Callable[[T], s
         groups.setdefault(kind(item), []).append(item)
     for group in groups.values():
         rng.shuffle(group)
-    dealt = [item for row in itertools.zip_longest(*groups.values()) for item in row
-             if item is not None]
+    dealt = [
+        item for row in itertools.zip_longest(*groups.values()) for item in row if item is not None
+    ]
     return dealt[:k]

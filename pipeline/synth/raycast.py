@@ -19,8 +19,9 @@ def rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", a, b)
 
 
-def _slabs(origins: np.ndarray, dirs: np.ndarray, lo: np.ndarray, hi: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray]:
+def _slabs(
+    origins: np.ndarray, dirs: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Per-axis entry and exit t `[N, 3]` of the rays through the slabs lo <= x <= hi."""
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = 1.0 / dirs
@@ -37,8 +38,9 @@ def _axis_normals(dirs: np.ndarray, axis: np.ndarray, sign: float) -> np.ndarray
     return normals
 
 
-def hit_room(origins: np.ndarray, dirs: np.ndarray, room: tuple[float, float, float]
-             ) -> tuple[np.ndarray, np.ndarray]:
+def hit_room(
+    origins: np.ndarray, dirs: np.ndarray, room: tuple[float, float, float]
+) -> tuple[np.ndarray, np.ndarray]:
     """Rays from inside the room [0, W] x [0, D] x [0, H] leaving it; normals point inwards."""
     _, t_out = _slabs(origins, dirs, np.zeros(3, dirs.dtype), np.asarray(room, dirs.dtype))
     axis = t_out.argmin(axis=1)
@@ -52,8 +54,9 @@ def _yaw_matrix(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def hit_box(origins: np.ndarray, dirs: np.ndarray, center: np.ndarray, size: np.ndarray,
-            yaw: float) -> tuple[np.ndarray, np.ndarray]:
+def hit_box(
+    origins: np.ndarray, dirs: np.ndarray, center: np.ndarray, size: np.ndarray, yaw: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Box of full extents `size` centred at `center`, rotated by `yaw` about +z."""
     rot = _yaw_matrix(yaw).astype(dirs.dtype)
     local_o, local_d = (origins - center) @ rot, dirs @ rot  # v @ rot == rot.T @ v: world -> box
@@ -64,8 +67,9 @@ def hit_box(origins: np.ndarray, dirs: np.ndarray, center: np.ndarray, size: np.
     return t, _axis_normals(local_d, axis, -1.0) @ np.ascontiguousarray(rot.T)
 
 
-def hit_cylinder(origins: np.ndarray, dirs: np.ndarray, center: np.ndarray, radius: float,
-                 height: float) -> tuple[np.ndarray, np.ndarray]:
+def hit_cylinder(
+    origins: np.ndarray, dirs: np.ndarray, center: np.ndarray, radius: float, height: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Vertical closed cylinder: side wall plus top and bottom caps."""
     p = origins - center
     a = dirs[:, 0] ** 2 + dirs[:, 1] ** 2
@@ -74,8 +78,14 @@ def hit_cylinder(origins: np.ndarray, dirs: np.ndarray, center: np.ndarray, radi
     disc = b**2 - 4.0 * a * c
     with np.errstate(divide="ignore", invalid="ignore"):
         t_side = (-b - np.sqrt(np.maximum(disc, 0.0))) / (2.0 * a)
-        t_side = np.where((disc >= 0) & (a > 0) & (t_side > EPS)
-                          & (np.abs(p[:, 2] + t_side * dirs[:, 2]) <= height / 2), t_side, np.inf)
+        t_side = np.where(
+            (disc >= 0)
+            & (a > 0)
+            & (t_side > EPS)
+            & (np.abs(p[:, 2] + t_side * dirs[:, 2]) <= height / 2),
+            t_side,
+            np.inf,
+        )
         caps = [(height / 2 - p[:, 2]) / dirs[:, 2], (-height / 2 - p[:, 2]) / dirs[:, 2]]
     t_caps = []
     for t_cap in caps:
@@ -93,8 +103,9 @@ def hit_cylinder(origins: np.ndarray, dirs: np.ndarray, center: np.ndarray, radi
     return t, normals
 
 
-def hit_sphere(origins: np.ndarray, dirs: np.ndarray, center: np.ndarray, radius: float
-               ) -> tuple[np.ndarray, np.ndarray]:
+def hit_sphere(
+    origins: np.ndarray, dirs: np.ndarray, center: np.ndarray, radius: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Sphere of `radius` at `center`: the nearer root of |o + t d - c| = r."""
     p = origins - center
     a = rowdot(dirs, dirs)
@@ -107,8 +118,9 @@ def hit_sphere(origins: np.ndarray, dirs: np.ndarray, center: np.ndarray, radius
     return t, normals
 
 
-def hit_object(origins: np.ndarray, dirs: np.ndarray, obj: SceneObject
-               ) -> tuple[np.ndarray, np.ndarray]:
+def hit_object(
+    origins: np.ndarray, dirs: np.ndarray, obj: SceneObject
+) -> tuple[np.ndarray, np.ndarray]:
     """Dispatch on the object's shape (sizes are full extents, so radius = size[0] / 2)."""
     center, size = np.asarray(obj.center, dirs.dtype), np.asarray(obj.size, dirs.dtype)
     if obj.shape == "box":
@@ -120,8 +132,9 @@ def hit_object(origins: np.ndarray, dirs: np.ndarray, obj: SceneObject
     raise ValueError(f"unknown shape {obj.shape!r}")
 
 
-def _may_hit(origin: np.ndarray, dirs: np.ndarray, dirs_sq: np.ndarray, obj: SceneObject
-             ) -> np.ndarray:
+def _may_hit(
+    origin: np.ndarray, dirs: np.ndarray, dirs_sq: np.ndarray, obj: SceneObject
+) -> np.ndarray:
     """Rays `[N]` that meet the object's bounding sphere ahead of `origin`: a cheap pre-test."""
     p = origin - np.asarray(obj.center, dirs.dtype)
     radius = float(np.linalg.norm(obj.size)) / 2
@@ -130,8 +143,9 @@ def _may_hit(origin: np.ndarray, dirs: np.ndarray, dirs_sq: np.ndarray, obj: Sce
     return (disc >= 0) & (np.sqrt(np.maximum(disc, 0.0)) > b)  # far root -b + sqrt(disc) > 0
 
 
-def cast(scene: Scene, origin: np.ndarray, dirs: np.ndarray
-         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def cast(
+    scene: Scene, origin: np.ndarray, dirs: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Nearest hit of rays from one `origin [3]`: t [N], normal [N, 3], object index [N] (-1: room).
 
     Each object is tested exactly only on the rays that pass its bounding sphere.

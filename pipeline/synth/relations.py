@@ -94,7 +94,7 @@ class Situation:
 
 
 def side(situation: Situation, obj: SceneObject) -> str | None:
-    """"left" / "right" when the object is clearly to one side of the agent."""
+    """ "left" / "right" when the object is clearly to one side of the agent."""
     bearing = situation.bearing(obj.center)
     if SIDE_MIN <= abs(bearing) <= SIDE_MAX:
         return "right" if bearing > 0 else "left"
@@ -113,13 +113,17 @@ def _free(scene: Scene, point: tuple[float, float]) -> bool:
     """Point is inside the room and clear of every footprint by AGENT_CLEARANCE."""
     x, y = point
     room_w, room_d, _ = scene.room
-    if not (AGENT_CLEARANCE <= x <= room_w - AGENT_CLEARANCE
-            and AGENT_CLEARANCE <= y <= room_d - AGENT_CLEARANCE):
+    if not (
+        AGENT_CLEARANCE <= x <= room_w - AGENT_CLEARANCE
+        and AGENT_CLEARANCE <= y <= room_d - AGENT_CLEARANCE
+    ):
         return False
     for obj in scene.objects:
         hx, hy = obj.footprint_half()
-        if (abs(x - obj.center[0]) < hx + AGENT_CLEARANCE
-                and abs(y - obj.center[1]) < hy + AGENT_CLEARANCE):
+        if (
+            abs(x - obj.center[0]) < hx + AGENT_CLEARANCE
+            and abs(y - obj.center[1]) < hy + AGENT_CLEARANCE
+        ):
             return False
     return True
 
@@ -134,12 +138,17 @@ def situations(scene: Scene, rng: np.random.Generator, n: int) -> list[Situation
         spots = []
         for k in range(8):
             angle = k * math.pi / 4
-            spot = (round(anchor.center[0] + reach * math.cos(angle), 3),
-                    round(anchor.center[1] + reach * math.sin(angle), 3))
+            spot = (
+                round(anchor.center[0] + reach * math.cos(angle), 3),
+                round(anchor.center[1] + reach * math.sin(angle), 3),
+            )
             if _free(scene, spot):
                 spots.append(spot)
-        targets = [o for o in scene.objects if o.id != anchor.id and o.on_top_of != anchor.id
-                   and name(scene, o)]
+        targets = [
+            o
+            for o in scene.objects
+            if o.id != anchor.id and o.on_top_of != anchor.id and name(scene, o)
+        ]
         if not spots or not targets:
             continue
         spot = spots[int(rng.integers(len(spots)))]
@@ -159,12 +168,14 @@ def clock(bearing: float) -> int:
     return hour or 12
 
 
-def only_object_at(scene: Scene, situation: Situation, hour: int, width: float = 10.0,
-                   clearance: float = 25.0) -> SceneObject | None:
+def only_object_at(
+    scene: Scene, situation: Situation, hour: int, width: float = 10.0, clearance: float = 25.0
+) -> SceneObject | None:
     """The one object within `width` degrees of the hour's direction, no other in `clearance`."""
     aim = (hour % 12) * 30.0
-    offsets = [(abs((situation.bearing(o.center) - aim + 180.0) % 360.0 - 180.0), o)
-               for o in scene.objects]
+    offsets = [
+        (abs((situation.bearing(o.center) - aim + 180.0) % 360.0 - 180.0), o) for o in scene.objects
+    ]
     near = [o for off, o in offsets if off < clearance]
     if len(near) == 1 and min(off for off, o in offsets if o is near[0]) <= width:
         return near[0]
@@ -174,8 +185,12 @@ def only_object_at(scene: Scene, situation: Situation, hour: int, width: float =
 def room_type(scene: Scene) -> str:
     """Fixed rule: bed -> bedroom, else sofa -> living room, desk -> office, table -> dining."""
     labels = label_counts(scene)
-    for label, kind in (("bed", "bedroom"), ("sofa", "living room"), ("desk", "office"),
-                        ("table", "dining room")):
+    for label, kind in (
+        ("bed", "bedroom"),
+        ("sofa", "living room"),
+        ("desk", "office"),
+        ("table", "dining room"),
+    ):
         if labels[label]:
             return kind
     return "storage room"

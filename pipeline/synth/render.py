@@ -19,13 +19,13 @@ AMBIENT = 0.45  # share of the albedo lit regardless of orientation; the rest is
 CHECKER = 0.5  # floor tile side, metres
 STRIPE = 0.25  # wall stripe width, metres
 # Room albedo table (0-255): light / dark oak floor tiles, light / dark wall stripes, ceiling.
-ROOM_RGB = np.array([[176.0, 146, 108], [140, 112, 80], [214, 208, 196], [196, 190, 178],
-                     [232, 232, 228]])
+ROOM_RGB = np.array(
+    [[176.0, 146, 108], [140, 112, 80], [214, 208, 196], [196, 190, 178], [232, 232, 228]]
+)
 
 
 @functools.lru_cache(maxsize=8)
-def _pixel_dirs(fx: float, fy: float, cx: float, cy: float, width: int, height: int
-                ) -> np.ndarray:
+def _pixel_dirs(fx: float, fy: float, cx: float, cy: float, width: int, height: int) -> np.ndarray:
     """Camera-frame ray directions `[H*W, 3]` (row-major pixels), shared by a camera's frames."""
     u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
     u, v = u + 0.5, v + 0.5  # pixel centres
@@ -35,8 +35,9 @@ def _pixel_dirs(fx: float, fy: float, cx: float, cy: float, width: int, height: 
     return cam
 
 
-def camera_rays(c2w: np.ndarray, K: np.ndarray, width: int, height: int
-                ) -> tuple[np.ndarray, np.ndarray]:
+def camera_rays(
+    c2w: np.ndarray, K: np.ndarray, width: int, height: int
+) -> tuple[np.ndarray, np.ndarray]:
     """The camera centre `[3]` and world ray directions `[H*W, 3]` (row-major), camera-z 1."""
     cam = _pixel_dirs(K[0, 0], K[1, 1], K[0, 2], K[1, 2], width, height)
     # A contiguous right operand keeps matmul on its fast path (a transposed view is ~6x slower).
@@ -44,8 +45,9 @@ def camera_rays(c2w: np.ndarray, K: np.ndarray, width: int, height: int
     return c2w[:3, 3].astype(RAY_DTYPE), cam @ rotation
 
 
-def render_depth(scene: Scene, c2w: np.ndarray, K: np.ndarray, width: int, height: int
-                 ) -> np.ndarray:
+def render_depth(
+    scene: Scene, c2w: np.ndarray, K: np.ndarray, width: int, height: int
+) -> np.ndarray:
     """Camera-space depth in metres `[H, W]`; inf where a ray leaves the room (camera outside)."""
     t, _, _ = cast(scene, *camera_rays(c2w, K, width, height))
     return t.reshape(height, width)
@@ -60,8 +62,9 @@ def _room_albedo(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     return ROOM_RGB[row.astype(np.intp)]
 
 
-def render_color(scene: Scene, c2w: np.ndarray, K: np.ndarray, width: int, height: int
-                 ) -> np.ndarray:
+def render_color(
+    scene: Scene, c2w: np.ndarray, K: np.ndarray, width: int, height: int
+) -> np.ndarray:
     """8-bit RGB `[H, W, 3]` lit by one point light just below the ceiling centre."""
     origin, dirs = camera_rays(c2w, K, width, height)
     t, normals, index = cast(scene, origin, dirs)

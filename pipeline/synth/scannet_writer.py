@@ -47,8 +47,9 @@ def depth_to_png(depth: np.ndarray) -> np.ndarray:
     return np.where(mm <= MAX_DEPTH_MM, mm, 0).astype(np.uint16)
 
 
-def write_scene(folder: Path, scene: Scene, c2ws: np.ndarray, color: Camera, depth: Camera,
-                jpeg_quality: int) -> None:
+def write_scene(
+    folder: Path, scene: Scene, c2ws: np.ndarray, color: Camera, depth: Camera, jpeg_quality: int
+) -> None:
     """Render every pose in `c2ws [F, 4, 4]` and write the scene folder (which must not exist)."""
     for sub in ("color", "depth", "pose", "intrinsic"):
         (folder / sub).mkdir(parents=True)

@@ -88,12 +88,19 @@ def _draw_size(rng: np.random.Generator, kind: ObjectKind) -> tuple[float, float
 
 def _overlaps(a: SceneObject, b: SceneObject) -> bool:
     (ahx, ahy), (bhx, bhy) = a.footprint_half(), b.footprint_half()
-    return (abs(a.center[0] - b.center[0]) < ahx + bhx + GAP
-            and abs(a.center[1] - b.center[1]) < ahy + bhy + GAP)
+    return (
+        abs(a.center[0] - b.center[0]) < ahx + bhx + GAP
+        and abs(a.center[1] - b.center[1]) < ahy + bhy + GAP
+    )
 
 
-def _on_floor(rng: np.random.Generator, kind: ObjectKind, base: dict,
-              room: tuple[float, float, float], placed: list[SceneObject]) -> SceneObject | None:
+def _on_floor(
+    rng: np.random.Generator,
+    kind: ObjectKind,
+    base: dict,
+    room: tuple[float, float, float],
+    placed: list[SceneObject],
+) -> SceneObject | None:
     """A floor placement of `kind` clear of walls and `placed`, or None if none was found."""
     yaw = 0.0
     if kind.shape == "box":  # mostly wall-aligned, as furniture is
@@ -105,8 +112,11 @@ def _on_floor(rng: np.random.Generator, kind: ObjectKind, base: dict,
         lo_y, hi_y = WALL_MARGIN + hy, room[1] - WALL_MARGIN - hy
         if lo_x >= hi_x or lo_y >= hi_y:
             return None
-        center = (_mm(rng.uniform(lo_x, hi_x)), _mm(rng.uniform(lo_y, hi_y)),
-                  _mm(base["size"][2] / 2))
+        center = (
+            _mm(rng.uniform(lo_x, hi_x)),
+            _mm(rng.uniform(lo_y, hi_y)),
+            _mm(base["size"][2] / 2),
+        )
         candidate = SceneObject(**base, center=center, yaw=yaw, on_top_of=None)
         if not any(_overlaps(candidate, other) for other in placed):
             return candidate
@@ -121,25 +131,42 @@ def _on_support(rng: np.random.Generator, base: dict, support: SceneObject) -> S
         return None
     u, v = rng.uniform(-0.6, 0.6) * free_x, rng.uniform(-0.6, 0.6) * free_y
     c, s = math.cos(support.yaw), math.sin(support.yaw)
-    center = (_mm(support.center[0] + c * u - s * v), _mm(support.center[1] + s * u + c * v),
-              _mm(support.top + base["size"][2] / 2))
+    center = (
+        _mm(support.center[0] + c * u - s * v),
+        _mm(support.center[1] + s * u + c * v),
+        _mm(support.top + base["size"][2] / 2),
+    )
     return SceneObject(**base, center=center, yaw=0.0, on_top_of=support.id)
 
 
-def generate_scene(scene_id: str, rng: np.random.Generator, room_size: tuple[float, float],
-                   room_height: tuple[float, float], n_objects: tuple[int, int],
-                   stack_probability: float) -> Scene:
+def generate_scene(
+    scene_id: str,
+    rng: np.random.Generator,
+    room_size: tuple[float, float],
+    room_height: tuple[float, float],
+    n_objects: tuple[int, int],
+    stack_probability: float,
+) -> Scene:
     """A room and `n_objects[0]..n_objects[1]` objects drawn from `rng` (large ones first)."""
-    room = (_mm(rng.uniform(*room_size)), _mm(rng.uniform(*room_size)),
-            _mm(rng.uniform(*room_height)))
+    room = (
+        _mm(rng.uniform(*room_size)),
+        _mm(rng.uniform(*room_size)),
+        _mm(rng.uniform(*room_height)),
+    )
     n = int(rng.integers(n_objects[0], n_objects[1] + 1))
     kinds = sorted(_draw_labels(rng, n), key=lambda k: (k.small, -k.size_max[0] * k.size_max[1]))
     colors = list(PALETTE)
     placed: list[SceneObject] = []
     for kind in kinds:
         color = colors[int(rng.integers(len(colors)))]
-        base = {"id": len(placed), "label": kind.label, "color": color, "rgb": PALETTE[color],
-                "shape": kind.shape, "size": _draw_size(rng, kind)}
+        base = {
+            "id": len(placed),
+            "label": kind.label,
+            "color": color,
+            "rgb": PALETTE[color],
+            "shape": kind.shape,
+            "size": _draw_size(rng, kind),
+        }
         obj = None
         carrying = {o.on_top_of for o in placed}
         supports = [o for o in placed if KIND_BY_LABEL[o.label].support and o.id not in carrying]

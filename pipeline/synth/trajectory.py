@@ -41,8 +41,9 @@ def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     return c2w
 
 
-def sweep(scene: Scene, rng: np.random.Generator, n_frames: int,
-          height_range: tuple[float, float]) -> np.ndarray:
+def sweep(
+    scene: Scene, rng: np.random.Generator, n_frames: int, height_range: tuple[float, float]
+) -> np.ndarray:
     """`[n_frames, 4, 4]` c2w poses on a jittered loop near the walls, facing the objects."""
     width, depth, _ = scene.room
     centers = np.array([obj.center for obj in scene.objects] or [[width / 2, depth / 2, 0.0]])
@@ -54,11 +55,13 @@ def sweep(scene: Scene, rng: np.random.Generator, n_frames: int,
     for i in range(n_frames):
         angle = start + 2 * math.pi * i / n_frames + rng.uniform(-0.1, 0.1)
         radius = rng.uniform(0.85, 1.0)
-        eye = np.array([
-            middle[0] + radius * (width / 2 - WALL_CLEARANCE) * math.cos(angle),
-            middle[1] + radius * (depth / 2 - WALL_CLEARANCE) * math.sin(angle),
-            rng.uniform(*height_range),
-        ])
+        eye = np.array(
+            [
+                middle[0] + radius * (width / 2 - WALL_CLEARANCE) * math.cos(angle),
+                middle[1] + radius * (depth / 2 - WALL_CLEARANCE) * math.sin(angle),
+                rng.uniform(*height_range),
+            ]
+        )
         target = focus + np.array([*rng.uniform(-0.3, 0.3, size=2), 0.0])
         poses.append(look_at(eye, target))
     return np.stack(poses)

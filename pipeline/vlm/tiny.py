@@ -34,6 +34,7 @@ CHAT_TEMPLATE = (
     "{%- if add_generation_prompt -%}{{ '<|im_start|>assistant\\n' }}{%- endif -%}"
 )
 
+
 @dataclasses.dataclass
 class TinyVLMParams:
     """The tiny model's widths (the `make_tiny_vlm` section of params.yaml)."""
