@@ -63,8 +63,9 @@ def imported(request, tmp_path_factory) -> tuple[str, Path]:
     root = tmp_path_factory.mktemp(name)
     ckpt = root / "splattalk.ckpt"
     torch.save(lightning_checkpoint(rule_state(small_encoder_keys(NUM_VIEWS[name]))), ckpt)
-    import_checkpoint.run(ckpt, small_ae_checkpoint(root / "best_ckpt.pth"), root / "splat",
-                          root / "ae", num_views=NUM_VIEWS[name], depth_multiplier=0.06)  # fmt: skip
+    ae = small_ae_checkpoint(root / "best_ckpt.pth")
+    views = NUM_VIEWS[name]
+    import_checkpoint.run(ckpt, ae, root / "splat", root / "ae", views, depth_multiplier=0.06)
     return name, root / "splat"
 
 
