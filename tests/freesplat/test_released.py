@@ -122,3 +122,20 @@ def test_the_converted_folder_is_ours(imported):
     _, splat = imported
     assert sorted(p.name for p in splat.iterdir()) == ["config.json", "model.safetensors"]
     assert load_model(splat).cfg.mode == "released"
+
+
+def test_export_gaussians_runs_on_the_imported_model(imported, tmp_path: Path):
+    """The converted folder feeds the export-gaussians stage unchanged."""
+    from freesplat.wall import write_scene
+
+    from pipeline.artifacts.gaussians import read_metadata
+    from pipeline.stages import export_gaussians
+
+    if imported[0] != "encoder_small":
+        pytest.skip("one run-through is enough")
+    write_scene(tmp_path, "wall0000_00", frames=4, code_dim=8)
+    params = export_gaussians.ExportGaussiansParams(preview_views=2, preview_scale=1)
+    written = export_gaussians.run(params, tmp_path / "views", imported[1], tmp_path / "g",
+                                   tmp_path / "p", device="cpu")  # fmt: skip
+    assert [p.name for p in written] == ["wall0000_00.parquet"]
+    assert read_metadata(written[0])["code_dim"] == "256"
