@@ -161,6 +161,10 @@ train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values besi
   threads: 1  # torch intra-op threads (0 = torch default); paper widths: 0
   seed: 0
 
+import_checkpoint:  # splattalk import-checkpoint (docs/released.md): what a released checkpoint lacks
+  num_views: 16  # the released cost-volume window
+  depth_multiplier: 1.0  # the released backbone's own block counts
+
 ablate:  # splattalk ablate: DVC experiments for the paper's Tables 3 and 4 (reports/ablations.md)
   samplers: [entropy, fps, random, density, frames]
   blocks: [1, 44]  # paper Table 4: 729 vs 32,076 tokens; a small scene uses all it has

@@ -275,13 +275,19 @@ def import_checkpoint_command(
     ),
     out_ae: Annotated[Path, typer.Option(help="the autoencoder folder to write")] = Path("data/ae"),
     num_views: Annotated[
-        int, typer.Option(help="cost-volume window, itself included (released: 16)")
-    ] = 16,
+        int | None, typer.Option(help="cost-volume window, itself included (released: 16)")
+    ] = None,
+    params_file: ParamsOption = DEFAULT_PARAMS,
 ) -> None:
     """Convert the released checkpoints to our model folders (not a DAG stage; docs/released.md)."""
+    from pipeline.core.params import load_section
     from pipeline.stages import import_checkpoint
 
-    import_checkpoint.run(splattalk, autoencoder, out_splat, out_ae, num_views)
+    overrides = {"num_views": num_views}
+    params = load_section(
+        import_checkpoint.ImportCheckpointParams, "import_checkpoint", params_file, overrides
+    )
+    import_checkpoint.run(params, splattalk, autoencoder, out_splat, out_ae)
 
 
 @stage_command("score")

@@ -52,9 +52,10 @@ def test_full_size_encoder_keys_map_one_to_one(tmp_path: Path):
     assert len(ours) + len(dropped) == 1159
     assert all(f"encoder.{k}" in shapes for k in ours)  # ours = released minus `encoder.`
     assert len(dropped) == 4 + 4 * 2 + 3  # weight_embedding, 4 unused skips, 3 constants
-    assert (
-        sum(v.numel() for v in ours.values()) + sum(torch.Size(shapes[k]).numel() for k in dropped)
-        == sum(torch.Size(v).numel() for v in shapes.values())
+    assert sum(v.numel() for v in ours.values()) + sum(
+        torch.Size(shapes[k]).numel() for k in dropped
+    ) == sum(
+        torch.Size(v).numel() for v in shapes.values()
     )  # the README's parameter + buffer count
 
 
@@ -163,5 +164,11 @@ def test_code_widths_must_agree(tmp_path: Path):
     ckpt = tmp_path / "x.ckpt"
     torch.save({"state_dict": small}, ckpt)
     with pytest.raises(InputError, match="codes are 256-d, the 3D model's are 8-d"):
-        import_checkpoint.run(ckpt, ae, tmp_path / "splat", tmp_path / "ae")
+        import_checkpoint.run(
+            import_checkpoint.ImportCheckpointParams(),
+            ckpt,
+            ae,
+            tmp_path / "splat",
+            tmp_path / "ae",
+        )
     assert not (tmp_path / "splat").exists()

@@ -11,32 +11,38 @@ each. Nothing is written unless both convert; each folder appears whole or not a
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from pipeline.autoencoder.model import Autoencoder, save_autoencoder
 from pipeline.autoencoder.released import convert_autoencoder
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
+from pipeline.core.params import check, param
 from pipeline.core.weights import load_torch_pickle
 from pipeline.freesplat.model import build_model, save_model
 from pipeline.freesplat.released_checkpoint import convert_splattalk
 
-RELEASED_NUM_VIEWS = 16  # the released cost-volume window (+experiment=scannet/fvt)
+
+@dataclasses.dataclass
+class ImportCheckpointParams:
+    """The `import_checkpoint` section of params.yaml: what the checkpoint does not hold."""
+
+    num_views: int = param(16, ge=2)  # the released cost-volume window (scannet/fvt)
+    depth_multiplier: float = param(1.0, gt=0)  # backbone block scale; the tests' small: 0.06
 
 
 def run(
+    params: ImportCheckpointParams,
     splattalk: Path,
     autoencoder: Path,
     out_splat: Path,
     out_ae: Path,
-    num_views: int = RELEASED_NUM_VIEWS,
-    depth_multiplier: float = 1.0,
 ) -> None:
-    """Convert both checkpoints and write `out_splat` and `out_ae`. `depth_multiplier` is the
-    backbone's timm block scale (1.0 for the released checkpoint; the tests' small models
-    use 0.06)."""
+    """Convert both checkpoints and write `out_splat` and `out_ae`."""
+    check(params, "import_checkpoint params")
     splattalk, autoencoder = Path(splattalk), Path(autoencoder)
-    overrides = {"num_views": num_views, "depth_multiplier": depth_multiplier}
+    overrides = dataclasses.asdict(params)
     cfg, state = convert_splattalk(splattalk, load_torch_pickle(splattalk), **overrides)
     ae_config, ae_state = convert_autoencoder(autoencoder, load_torch_pickle(autoencoder))
     if ae_config.code_dim != cfg.code_dim:

@@ -64,8 +64,8 @@ def imported(request, tmp_path_factory) -> tuple[str, Path]:
     ckpt = root / "splattalk.ckpt"
     torch.save(lightning_checkpoint(rule_state(small_encoder_keys(NUM_VIEWS[name]))), ckpt)
     ae = small_ae_checkpoint(root / "best_ckpt.pth")
-    views = NUM_VIEWS[name]
-    import_checkpoint.run(ckpt, ae, root / "splat", root / "ae", views, depth_multiplier=0.06)
+    params = import_checkpoint.ImportCheckpointParams(NUM_VIEWS[name], depth_multiplier=0.06)
+    import_checkpoint.run(params, ckpt, ae, root / "splat", root / "ae")
     return name, root / "splat"
 
 
