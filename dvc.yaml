@@ -1,37 +1,30 @@
 stages:
-  synth:
-    cmd: splattalk synth --scenes-out data/scenes --qa-out data/qa --splits-out data/splits
+  synth:  # the demo's scenes, questions and splits; a real profile: disabled.json, roots checked
+    cmd: splattalk synth --out data/synth
     deps:
       - pipeline/stages/synth.py
+      - pipeline/artifacts/qa.py
+      - pipeline/artifacts/scannet.py
+      - pipeline/artifacts/scene_files.py
+      - pipeline/artifacts/user_data.py
       - pipeline/core
       - pipeline/synth
     params:
       - synth
+      - scenes_root
+      - qa_root
+      - splits_root
     outs:
-      - data/scenes
-      - data/qa
-      - data/splits
+      - data/synth
 
-  sample-frames:
-    cmd: splattalk sample-frames --scenes-root ${scenes_root} --out data/views
+  make-tiny-vlm:  # the demo's model; a real profile: disabled.json, the model dirs checked
+    cmd: splattalk make-tiny-vlm --corpus ${qa_root} --out data/models/tiny-llava-ov
     deps:
-      - ${scenes_root}
-      - pipeline/stages/sample_frames.py
+      - ${qa_root}
+      - pipeline/stages/make_tiny_vlm.py
       - pipeline/artifacts/scannet.py
       - pipeline/artifacts/scene_files.py
-      - pipeline/artifacts/views.py
-      - pipeline/artifacts/zarr_groups.py
-      - pipeline/core
-    params:
-      - sample_frames
-    outs:
-      - data/views
-
-  make-tiny-vlm:
-    cmd: splattalk make-tiny-vlm --corpus data/qa --out data/models/tiny-llava-ov
-    deps:
-      - data/qa
-      - pipeline/stages/make_tiny_vlm.py
+      - pipeline/artifacts/user_data.py
       - pipeline/core
       - pipeline/vlm/checkpoints.py
       - pipeline/vlm/configs.py
@@ -39,8 +32,31 @@ stages:
       - pipeline/vlm/tiny.py
     params:
       - make_tiny_vlm
+      - extract_tokens.model
+      - answer.model
+      - score.judge
     outs:
       - data/models/tiny-llava-ov
+
+  sample-frames:
+    cmd: >-
+      splattalk sample-frames --scenes-root ${scenes_root} --splits-root ${splits_root}
+      --out data/views
+    deps:
+      - ${scenes_root}
+      - ${splits_root}
+      - pipeline/stages/sample_frames.py
+      - pipeline/artifacts/scannet.py
+      - pipeline/artifacts/scene_files.py
+      - pipeline/artifacts/user_data.py
+      - pipeline/artifacts/views.py
+      - pipeline/artifacts/zarr_groups.py
+      - pipeline/core
+    params:
+      - sample_frames
+      - scenes
+    outs:
+      - data/views
 
   extract-tokens:
     cmd: splattalk extract-tokens --views data/views --out data/tokens --model ${extract_tokens.model}
@@ -62,11 +78,11 @@ stages:
 
   train-ae:
     cmd: >-
-      splattalk train-ae --tokens data/tokens --split data/splits/scannetv2_train.txt
+      splattalk train-ae --tokens data/tokens --split ${splits_root}/scannetv2_train.txt
       --out data/ae --live reports/train_ae
     deps:
       - data/tokens
-      - data/splits/scannetv2_train.txt
+      - ${splits_root}/scannetv2_train.txt
       - pipeline/stages/train_ae.py
       - pipeline/artifacts/scannet.py
       - pipeline/artifacts/tokens.py
@@ -75,6 +91,7 @@ stages:
       - pipeline/core
     params:
       - train_ae
+      - scenes.missing
     outs:
       - data/ae/model.safetensors
       - data/ae/config.json
@@ -186,10 +203,10 @@ stages:
 
   finetune:  # lora.enabled false (the demo): writes data/lora/disabled.json and nothing else
     cmd: >-
-      splattalk finetune --qa data/qa --selected data/selected --gaussians data/gaussians
+      splattalk finetune --qa ${qa_root} --selected data/selected --gaussians data/gaussians
       --ae data/ae --tokens data/tokens --out data/lora
     deps:
-      - data/qa
+      - ${qa_root}
       - data/selected
       - data/gaussians
       - data/ae/model.safetensors
@@ -219,10 +236,10 @@ stages:
 
   answer:
     cmd: >-
-      splattalk answer --qa data/qa --selected data/selected --gaussians data/gaussians
+      splattalk answer --qa ${qa_root} --selected data/selected --gaussians data/gaussians
       --ae data/ae --tokens data/tokens --lora data/lora --out data/answers
     deps:
-      - data/qa
+      - ${qa_root}
       - data/selected
       - data/gaussians
       - data/ae/model.safetensors
@@ -254,10 +271,10 @@ stages:
 
   evaluate:
     cmd: >-
-      splattalk evaluate --qa data/qa --answers data/answers --selected data/selected
+      splattalk evaluate --qa ${qa_root} --answers data/answers --selected data/selected
       --metrics reports/metrics --tables reports/tables.md
     deps:
-      - data/qa
+      - ${qa_root}
       - data/answers
       - data/selected
       - ${score.judge}

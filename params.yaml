@@ -1,9 +1,18 @@
-# The embedded demo profile: synthetic scenes, a tiny LLaVA-OneVision, small widths.
-# The paper's setting is documented beside each value ("paper:").
+# The embedded demo profile (profiles/demo.yaml): synthetic scenes, a tiny LLaVA-OneVision,
+# small widths. `splattalk profile paper` switches to the paper's setting (profiles/paper.yaml),
+# `splattalk profile demo` back. The paper's values are also noted beside each value ("paper:").
 
-scenes_root: data/scenes  # a folder of scene folders in the ScanNet export layout
+# What the run reads: the demo's synth writes these; a real profile names the user's folders.
+scenes_root: data/synth/scenes  # a folder of scene folders in the ScanNet export layout
+qa_root: data/synth/qa  # the benchmark files, named as the benchmarks ship them
+splits_root: data/synth/splits  # ScanNet's split files scannetv2_<split>.txt
 
-synth:  # procedural rooms for the demo and CI (not used with real ScanNet)
+scenes:  # which scene folders of scenes_root the run processes
+  splits: [train, val]  # those listed in <splits_root>/scannetv2_<split>.txt; [] = every folder
+  missing: error  # a listed scene absent from scenes_root: error (naming it) | skip (counted)
+
+synth:  # procedural rooms for the demo and CI, written to data/synth/{scenes,qa,splits}
+  enabled: true  # false (real profiles): checks the three roots, writes only disabled.json
   seed: 0
   n_train_scenes: 3
   n_val_scenes: 2
@@ -34,6 +43,7 @@ sample_frames:
   splat_width: 32
 
 make_tiny_vlm:  # the demo's randomly initialised LLaVA-OneVision (paper: LLaVA-OV-7B)
+  enabled: true  # false (real profiles): checks the model directories, writes disabled.json
   seed: 0
   image_size: 384  # SigLIP so400m input; 384 // 14 = 27 -> the real 27x27 = 729-token grid
   patch_size: 14
@@ -104,10 +114,11 @@ answer:
   dtype: auto  # bf16 on CUDA, float32 on CPU
   datasets: [scanqa, sqa3d, msqa]
   split: val
-  files:  # per dataset, inside data/qa, `{split}` filled in (the synth stage's names)
-    scanqa: ["scanqa_{split}.json"]  # real: ScanQA_v1.0_{split}.json
-    sqa3d: ["sqa3d_{split}_questions.json", "sqa3d_{split}_annotations.json"]
-    msqa: ["msqa_{split}.json"]  # real: msqa_scannet_{split}.json
+  files:  # per dataset, inside qa_root, `{split}` filled in: the released names (synth's too)
+    scanqa: ["ScanQA_v1.0_{split}.json"]
+    sqa3d: ["v1_balanced_questions_{split}_scannetv2.json",
+            "v1_balanced_sqa_annotations_{split}_scannetv2.json"]
+    msqa: ["msqa_scannet_{split}.json"]
   instructions:  # text after the question; the released SplatTalk code uses none: {}
     scanqa: Answer the question using a single word or phrase.
     sqa3d: Answer the question using a single word or phrase.

@@ -92,53 +92,58 @@ def stage_command(name: str) -> Callable[[F], F]:
 
 @stage_command("synth")
 def synth_command(
-    scenes_out: Annotated[Path, typer.Option(help="where scene folders are written")] = Path(
-        "data/scenes"
-    ),
-    qa_out: Annotated[Path, typer.Option(help="where the QA files are written")] = Path("data/qa"),
-    splits_out: Annotated[Path, typer.Option(help="where the split lists are written")] = Path(
-        "data/splits"
-    ),
+    out: Annotated[
+        Path, typer.Option(help="the folder written: scenes/, qa/, splits/ (or disabled.json)")
+    ] = Path("data/synth"),
     params_file: ParamsOption = DEFAULT_PARAMS,
     seed: SeedOption = None,
 ) -> None:
     """Procedural rooms in the ScanNet export layout, with ScanQA/SQA3D/MSQA questions."""
-    from pipeline.core.params import load_section
+    from pipeline.artifacts.user_data import DataRoots
+    from pipeline.core.params import load_section, load_top_level
     from pipeline.stages import synth
 
     params = load_section(synth.SynthParams, "synth", params_file, {"seed": seed})
-    synth.run(params, scenes_out, qa_out, splits_out)
+    synth.run_stage(params, load_top_level(DataRoots, params_file), out, params_file)
 
 
 @stage_command("sample-frames")
 def sample_frames_command(
     scenes_root: Annotated[
         Path, typer.Option(help="a folder of scene folders in the ScanNet export layout")
-    ] = Path("data/scenes"),
+    ] = Path("data/synth/scenes"),
     out: Annotated[Path, typer.Option(help="where <scene>.zarr view stores are written")] = Path(
         "data/views"
     ),
     scene: Annotated[
         str | None, typer.Option(help="process only this scene folder under --scenes-root")
     ] = None,
+    splits_root: Annotated[
+        Path | None,
+        typer.Option(help="ScanNet's split files: process the scenes params [scenes] selects"),
+    ] = None,
     params_file: ParamsOption = DEFAULT_PARAMS,
     seed: SeedOption = None,
 ) -> None:
     """F frames per scene, uniform over frames with a finite pose, into `<out>/<scene>.zarr`."""
+    from pipeline.artifacts.user_data import SceneSelection
     from pipeline.core.params import load_section
     from pipeline.stages import sample_frames
 
     params = load_section(
         sample_frames.SampleFramesParams, "sample_frames", params_file, {"seed": seed}
     )
-    sample_frames.run(params, scenes_root, out, only_scene=scene)
+    selection = load_section(SceneSelection, "scenes", params_file)
+    sample_frames.run(
+        params, scenes_root, out, only_scene=scene, selection=selection, splits_root=splits_root
+    )
 
 
 @stage_command("make-tiny-vlm")
 def make_tiny_vlm_command(
     corpus: Annotated[
         Path, typer.Option(help="QA text for the tokenizer: a folder of JSON/JSONL/TXT, or a file")
-    ] = Path("data/qa"),
+    ] = Path("data/synth/qa"),
     out: Annotated[Path, typer.Option(help="where the model directory is written")] = Path(
         "data/models/tiny-llava-ov"
     ),
@@ -150,7 +155,7 @@ def make_tiny_vlm_command(
     from pipeline.stages import make_tiny_vlm
 
     params = load_section(make_tiny_vlm.TinyVLMParams, "make_tiny_vlm", params_file, {"seed": seed})
-    make_tiny_vlm.run(params, corpus, out)
+    make_tiny_vlm.run(params, corpus, out, params_file)
 
 
 @stage_command("extract-tokens")
@@ -198,11 +203,15 @@ def train_ae_command(
     seed: SeedOption = None,
 ) -> None:
     """One autoencoder over the training scenes' tokens: D -> C on the unit sphere -> D."""
+    from pipeline.artifacts.user_data import SceneSelection
     from pipeline.core.params import load_section
     from pipeline.stages import train_ae
 
     params = load_section(train_ae.TrainAEParams, "train_ae", params_file, {"seed": seed})
-    train_ae.run(params, tokens, out, split_file=split, live_dir=live, device=device)
+    skip = load_section(SceneSelection, "scenes", params_file).missing == "skip"
+    train_ae.run(
+        params, tokens, out, split_file=split, live_dir=live, device=device, skip_missing=skip
+    )
 
 
 @stage_command("encode-targets")
@@ -372,7 +381,7 @@ def select_tokens_command(
 
 @stage_command("answer")
 def answer_command(
-    qa: Annotated[Path, typer.Option(help="folder of QA files")] = Path("data/qa"),
+    qa: Annotated[Path, typer.Option(help="folder of QA files")] = Path("data/synth/qa"),
     selected: Annotated[Path, typer.Option(help="<scene>.parquet selected tokens")] = Path(
         "data/selected"
     ),
@@ -413,7 +422,7 @@ def answer_command(
 
 @stage_command("finetune")
 def finetune_command(
-    qa: Annotated[Path, typer.Option(help="folder of QA files")] = Path("data/qa"),
+    qa: Annotated[Path, typer.Option(help="folder of QA files")] = Path("data/synth/qa"),
     selected: Annotated[Path, typer.Option(help="selected tokens")] = Path("data/selected"),
     gaussians: Annotated[Path, typer.Option(help="Gaussians")] = Path("data/gaussians"),
     ae: Annotated[Path, typer.Option(help="autoencoder directory")] = Path("data/ae"),
@@ -441,7 +450,7 @@ def finetune_command(
 @stage_command("evaluate")
 def evaluate_command(
     qa: Annotated[Path, typer.Option(help="folder of QA files (the annotations)")] = Path(
-        "data/qa"
+        "data/synth/qa"
     ),
     answers: Annotated[Path, typer.Option(help="where <dataset>.jsonl answers are")] = Path(
         "data/answers"
@@ -508,6 +517,23 @@ def ablate_command(
     params = load_section(ablate.AblateParams, "ablate", params_file)
     sampler = read_sampler(params_file)
     ablate.run(params, sampler, repo, markdown, chart, report_only=report_only)
+
+
+@stage_command("profile")
+def profile_command(
+    name: Annotated[str, typer.Argument(help="a profile of profiles/: demo, paper, paper-0.5b")],
+    profiles: Annotated[Path, typer.Option(help="the folder of profiles")] = Path("profiles"),
+    params_file: Annotated[
+        Path, typer.Option("--params", help="the params file written")
+    ] = DEFAULT_PARAMS,
+    force: Annotated[
+        bool, typer.Option(help="replace a params file holding edits that are in no profile")
+    ] = False,
+) -> None:
+    """Make params.yaml the profile NAME (profiles/NAME.yaml), then `dvc repro` runs it."""
+    from pipeline.stages import profile
+
+    typer.echo(profile.run(name, profiles, params_file, force))
 
 
 @stage_command("ask")

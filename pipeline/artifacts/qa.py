@@ -22,13 +22,15 @@ from pipeline.core.errors import InputError
 # `<chair-22-IMG>` -> "chair": MSQA's object placeholders (label, instance id).
 PLACEHOLDER = re.compile(r"<([^<>]+?)-(\d+)-IMG>")
 
-# Each dataset's file(s) inside a QA folder, `{split}` filled in: the demo's names (synth).
-# Real releases: ScanQA_v1.0_{split}.json; v1_balanced_questions_{split}_scannetv2.json +
-# v1_balanced_sqa_annotations_{split}_scannetv2.json; msqa_scannet_{split}.json.
+# Each dataset's file(s) inside a QA folder, `{split}` filled in: the names the benchmarks
+# ship (MSQA: its ScanNet part), which the demo's synth writes too.
 DEFAULT_FILES: dict[str, tuple[str, ...]] = {
-    "scanqa": ("scanqa_{split}.json",),
-    "sqa3d": ("sqa3d_{split}_questions.json", "sqa3d_{split}_annotations.json"),
-    "msqa": ("msqa_{split}.json",),
+    "scanqa": ("ScanQA_v1.0_{split}.json",),
+    "sqa3d": (
+        "v1_balanced_questions_{split}_scannetv2.json",
+        "v1_balanced_sqa_annotations_{split}_scannetv2.json",
+    ),
+    "msqa": ("msqa_scannet_{split}.json",),
 }
 
 

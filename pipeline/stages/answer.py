@@ -19,11 +19,13 @@ import json
 from pathlib import Path
 
 from pipeline.artifacts.qa import Question, read_dataset
+from pipeline.artifacts.scene_files import scene_paths
 from pipeline.core.atomic import atomic_path, output_root
 from pipeline.core.distributed import Shard, barrier, process_group
+from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, is_done, read_stamp, write_sidecar
 from pipeline.core.params import check
-from pipeline.core.progress import StageTimer, track
+from pipeline.core.progress import StageTimer, console, track
 from pipeline.vlm.answerer import Answerer, AnswerParams, load_answerer
 from pipeline.vlm.checkpoints import check_checkpoint, model_identity
 from pipeline.vlm.prompting import SceneInputs
@@ -107,6 +109,21 @@ def inputs_identity(scenes: list[str], inputs: SceneInputs) -> str:
     )
 
 
+def present_questions(dataset: str, questions: list[Question], selected: Path) -> list[Question]:
+    """The questions of the scenes that have selected tokens in `selected` (the processed
+    scenes), in file order; how many were left out is printed. None present is an error."""
+    present = set(scene_paths(selected, ".parquet", "selected tokens file"))
+    kept = [q for q in questions if q.scene_id in present]
+    if not kept:
+        raise InputError(selected, f"no scene of the {dataset} questions has selected tokens")
+    if len(kept) < len(questions):
+        absent = len({q.scene_id for q in questions} - present)
+        console.print(f"answer: {dataset}: {len(questions) - len(kept)} of {len(questions)} "
+                      f"questions left out, their {absent} scene(s) have no selected tokens",
+                      highlight=False)  # fmt: skip
+    return kept
+
+
 def run(
     params: AnswerParams,
     qa_dir: Path,
@@ -133,7 +150,8 @@ def run(
     answerer: Answerer | None = None
     written, count, skipped = [], 0, 0
     with process_group(device) as (_, _, torch_device), output_root(out):
-        for dataset, questions in datasets.items():
+        for dataset, asked in datasets.items():
+            questions = present_questions(dataset, asked, Path(inputs.selected))
             scenes = sorted({q.scene_id for q in questions})
             expected = fingerprint(identity, dataset, inputs_identity(scenes, inputs))
             if is_done(out / f"{dataset}.jsonl", expected):

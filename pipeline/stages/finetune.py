@@ -20,6 +20,7 @@ from pipeline.artifacts.qa import Question, read_dataset
 from pipeline.core.atomic import atomic_path
 from pipeline.core.distributed import device_for_rank
 from pipeline.core.errors import InputError
+from pipeline.core.marker import write_disabled
 from pipeline.core.params import check
 from pipeline.core.progress import StageTimer, console, track
 from pipeline.core.torch_setup import seed_everything
@@ -49,9 +50,7 @@ def run(
     check(params, "lora params")
     check(answer, "answer params")
     if not params.enabled:
-        with atomic_path(out) as tmp:
-            tmp.mkdir()
-            (tmp / "disabled.json").write_text('{"enabled": false}\n')
+        write_disabled(out)
         console.print("finetune: lora.enabled is false, nothing to train", highlight=False)
         return Path(out)
     timer = StageTimer("finetune", "examples")

@@ -1,7 +1,9 @@
 """The `make-tiny-vlm` stage: the demo's randomly initialised LLaVA-OneVision, saved offline.
 
 The model and tokenizer are built by `pipeline.vlm.tiny` from the QA text of `--corpus`
-and saved with `save_pretrained`; same seed and corpus give byte-identical files.
+and saved with `save_pretrained`; same seed and corpus give byte-identical files. In a real
+profile (`enabled: false`) it checks that the model directories the params name are there
+(a missing one names its param) and writes only `disabled.json`.
 """
 
 from __future__ import annotations
@@ -11,9 +13,12 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from pipeline.artifacts.user_data import check_model_dirs
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
-from pipeline.core.progress import StageTimer
+from pipeline.core.marker import write_disabled
+from pipeline.core.params import DEFAULT_PARAMS, check
+from pipeline.core.progress import StageTimer, console
 from pipeline.vlm.checkpoints import save
 from pipeline.vlm.tiny import TinyVLMParams, build
 
@@ -76,8 +81,18 @@ def _strings(obj: Any, take: bool) -> Iterator[str]:
             yield from _strings(obj[key], take or str(key).lower() in TEXT_KEYS)
 
 
-def run(params: TinyVLMParams, corpus: Path, out: Path) -> Path:
-    """Train the tokenizer on `corpus`, build the model, save both to `out` atomically."""
+def run(
+    params: TinyVLMParams, corpus: Path, out: Path, params_file: Path = DEFAULT_PARAMS
+) -> Path:
+    """Train the tokenizer on `corpus`, build the model, save both to `out` atomically; with
+    `enabled: false`, check the model directories of `params_file` and write the marker."""
+    check(params, "make_tiny_vlm params")
+    if not params.enabled:
+        models = check_model_dirs(params_file)
+        write_disabled(out)
+        console.print(f"make-tiny-vlm: make_tiny_vlm.enabled is false, the run uses "
+                      f"{', '.join(sorted(set(models)))}", highlight=False)
+        return Path(out)
     timer = StageTimer("make-tiny-vlm", "parameters")
     texts = corpus_texts(Path(corpus))
     model, processor = build(params, texts)

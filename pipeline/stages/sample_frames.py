@@ -16,6 +16,7 @@ from PIL import Image
 
 from pipeline.artifacts.scannet import SceneIndex, open_scene, read_color, read_depth
 from pipeline.artifacts.scene_files import scene_paths
+from pipeline.artifacts.user_data import SceneSelection, selected_scenes
 from pipeline.artifacts.views import Views, write_views
 from pipeline.core.atomic import atomic_path, output_root
 from pipeline.core.fingerprint import file_sha256, fingerprint, is_done, stamp_store
@@ -136,15 +137,27 @@ def scene_fingerprint(scene: SceneIndex, params: SampleFramesParams) -> str:
 
 
 def run(
-    params: SampleFramesParams, scenes_root: Path, out: Path, only_scene: str | None = None
+    params: SampleFramesParams,
+    scenes_root: Path,
+    out: Path,
+    only_scene: str | None = None,
+    selection: SceneSelection | None = None,
+    splits_root: Path | None = None,
 ) -> list[Path]:
-    """Write `<out>/<scene>.zarr` for every scene under `scenes_root` (or only `only_scene`)."""
+    """Write `<out>/<scene>.zarr` for every scene under `scenes_root`, or only `only_scene`,
+    or those the split files of `selection` in `splits_root` list."""
     check(params, "sample_frames params")
     timer = StageTimer("sample-frames", "scenes")
-    scenes = [
-        open_scene(folder, min_frames=params.count)
-        for folder in scene_paths(scenes_root, "", "scene folder", only_scene).values()
-    ]
+    if only_scene is not None or selection is None:
+        folders = scene_paths(scenes_root, "", "scene folder", only_scene)
+    else:
+        check(selection, "scenes params")
+        folders, absent = selected_scenes(selection, scenes_root, splits_root)
+        if absent:
+            shown = ", ".join(absent[:5]) + (" ..." if len(absent) > 5 else "")
+            console.print(f"sample-frames: skipped {len(absent)} listed scene(s) not in "
+                          f"{scenes_root} (scenes.missing: skip): {shown}", highlight=False)
+    scenes = [open_scene(folder, min_frames=params.count) for folder in folders.values()]
     written, skipped = [], 0
     with output_root(out):
         for scene in track(scenes, "sampling frames"):

@@ -1,4 +1,10 @@
-"""The `synth` stage: render every scene, then write the QA files and the split lists."""
+"""The `synth` stage: render every scene, then write the QA files and the split lists.
+
+The DAG's `synth` writes one folder, `data/synth/` (`scenes/`, `qa/`, `splits/`), which the
+demo profile's `scenes_root`, `qa_root` and `splits_root` point into. In a real profile
+(`enabled: false`) it checks that the user's roots are folders and writes only
+`disabled.json`. The QA files carry the names the benchmarks ship (`artifacts.qa`).
+"""
 
 from __future__ import annotations
 
@@ -6,9 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.artifacts.qa import dataset_paths
+from pipeline.artifacts.user_data import DataRoots, check_roots
 from pipeline.core.atomic import atomic_path
+from pipeline.core.marker import write_disabled
 from pipeline.core.params import check
-from pipeline.core.progress import StageTimer, track
+from pipeline.core.progress import StageTimer, console, track
 from pipeline.synth import formats
 from pipeline.synth.files import json_text
 from pipeline.synth.params import SynthParams
@@ -52,10 +61,10 @@ def _write_qa(params: SynthParams, split: str, scenes: list[tuple[int, Scene]], 
     for n, record in enumerate(msqa):
         record["index"] = n
     question_file, annotation_file = formats.sqa3d_files(sqa_questions, sqa_annotations)
-    _write_text(qa_out / f"scanqa_{split}.json", json_text(scanqa))
-    _write_text(qa_out / f"sqa3d_{split}_questions.json", json_text(question_file))
-    _write_text(qa_out / f"sqa3d_{split}_annotations.json", json_text(annotation_file))
-    _write_text(qa_out / f"msqa_{split}.json", json_text(msqa))
+    contents = {"scanqa": [scanqa], "sqa3d": [question_file, annotation_file], "msqa": [msqa]}
+    for dataset, docs in contents.items():
+        for path, doc in zip(dataset_paths(dataset, qa_out, split), docs, strict=True):
+            _write_text(path, json_text(doc))
     return len(scanqa) + len(sqa_questions) + len(msqa)
 
 
@@ -93,3 +102,20 @@ def run(params: SynthParams, scenes_out: Path, qa_out: Path, splits_out: Path) -
         _write_text(splits_out / f"scannetv2_{split}.txt", ids)
     timer.summary(sum(counts.values()),
                   f"{params.frames_per_scene} frames each, {n_questions} questions")
+
+
+def run_stage(params: SynthParams, roots: DataRoots, out: Path, params_file: Path) -> Path:
+    """The DAG's stage: `out/{scenes,qa,splits}` as one atomic folder; or, with `enabled:
+    false`, the user's `roots` checked (a missing one names its param in `params_file`)
+    and only `out/disabled.json` written."""
+    check(params, "synth params")
+    if not params.enabled:
+        check_roots(roots, params_file)
+        write_disabled(out)
+        console.print("synth: synth.enabled is false, the run reads "
+                      f"{roots.scenes_root}, {roots.qa_root}, {roots.splits_root}", highlight=False)
+        return Path(out)
+    with atomic_path(out) as tmp:
+        tmp.mkdir()
+        run(params, tmp / "scenes", tmp / "qa", tmp / "splits")
+    return Path(out)

@@ -179,8 +179,10 @@ def run(
     split_file: Path | None = None,
     live_dir: Path | None = None,
     device: str = "auto",
+    skip_missing: bool = False,
 ) -> dict[str, object]:
-    """Train on the stores under `tokens_dir` (only those in `split_file`, when given).
+    """Train on the stores under `tokens_dir` (only those in `split_file`, when given; with
+    `skip_missing`, the listed scenes without a store are left out and counted).
 
     Writes `<out>/model.safetensors`, `<out>/config.json` and `<out>/metrics.json`; returns
     the metrics.
@@ -189,6 +191,12 @@ def run(
     set_torch_threads(params.threads)
     timer = StageTimer("train-ae", "tokens")
     scene_ids = read_split(split_file) if split_file is not None else None
+    if scene_ids is not None and skip_missing:
+        present = [s for s in scene_ids if (Path(tokens_dir) / f"{s}.zarr").is_dir()]
+        if len(present) < len(scene_ids):
+            console.print(f"train-ae: {len(scene_ids) - len(present)} scene(s) of {split_file} "
+                          "have no token store, left out (scenes.missing: skip)", highlight=False)
+        scene_ids = present or scene_ids  # none present: the reader's error names them
     stores = open_token_stores(Path(tokens_dir), scene_ids, where=split_file)
     split = split_tokens(stores, params)
     config = AutoencoderConfig(

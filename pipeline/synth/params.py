@@ -11,6 +11,7 @@ from pipeline.core.params import param, seed_param
 class SynthParams:
     """Procedural rooms, their camera sweeps and the question budget; defaults fit the demo."""
 
+    enabled: bool = True  # false in a real profile: write only disabled.json, check the roots
     seed: int = seed_param()
     n_train_scenes: int = param(3, ge=0)
     n_val_scenes: int = param(2, ge=0)

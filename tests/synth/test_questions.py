@@ -151,7 +151,7 @@ def graphs(small_run: Path, read_json) -> dict[str, Graph]:
 
 def test_scanqa(small_run: Path, graphs: dict[str, Graph], read_json) -> None:
     for split in SPLITS:
-        records = read_json(small_run / "qa" / f"scanqa_{split}.json")
+        records = read_json(small_run / "qa" / f"ScanQA_v1.0_{split}.json")
         assert records and len({r["question_id"] for r in records}) == len(records)
         for r in records:
             assert set(r) == {"answers", "object_ids", "object_names", "question",
@@ -165,8 +165,8 @@ def test_scanqa(small_run: Path, graphs: dict[str, Graph], read_json) -> None:
 
 def test_sqa3d(small_run: Path, graphs: dict[str, Graph], read_json) -> None:
     for split in SPLITS:
-        qfile = read_json(small_run / "qa" / f"sqa3d_{split}_questions.json")
-        afile = read_json(small_run / "qa" / f"sqa3d_{split}_annotations.json")
+        qfile = read_json(small_run / "qa" / f"v1_balanced_questions_{split}_scannetv2.json")
+        afile = read_json(small_run / "qa" / f"v1_balanced_sqa_annotations_{split}_scannetv2.json")
         assert set(qfile) == {"info", "license", "data_type", "data_subtype", "task_type",
                               "questions"}
         assert set(afile) == {"info", "license", "data_type", "data_subtype", "annotations"}
@@ -194,7 +194,7 @@ def test_sqa3d(small_run: Path, graphs: dict[str, Graph], read_json) -> None:
 def test_msqa(small_run: Path, graphs: dict[str, Graph], read_json) -> None:
     types = set()
     for split in SPLITS:
-        records = read_json(small_run / "qa" / f"msqa_{split}.json")
+        records = read_json(small_run / "qa" / f"msqa_scannet_{split}.json")
         assert [r["index"] for r in records] == list(range(len(records)))
         for r in records:
             graph = graphs[r["scan_id"]]

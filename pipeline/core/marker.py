@@ -1,0 +1,21 @@
+"""The marker a disabled stage writes as its whole output: `<out>/disabled.json`.
+
+DVC has no conditional stages, so a stage that a profile turns off (`finetune` without LoRA,
+`synth` and `make-tiny-vlm` in a real profile) stays in the DAG and writes only this file.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pipeline.core.atomic import atomic_path
+
+MARKER = "disabled.json"
+
+
+def write_disabled(out: Path) -> Path:
+    """Replace `out` by a folder holding only `disabled.json` (`{"enabled": false}`)."""
+    with atomic_path(out) as tmp:
+        tmp.mkdir()
+        (tmp / MARKER).write_text('{"enabled": false}\n')
+    return Path(out) / MARKER

@@ -1,0 +1,149 @@
+# The paper's setting end to end (SplatTalk, ICCV 2025): LLaVA-OV-7B, the user's ScanNet scenes
+# and benchmark files, 100 views at 32x32, C = 256, 44 blocks of 729 tokens, the released
+# model mode and answer protocol. `splattalk profile paper` makes this params.yaml; README
+# "Running the paper's setting" lists what to put where. No stage writes under the roots.
+
+# The user's data (each must exist: synth / make-tiny-vlm stop with a line naming the param).
+scenes_root: data/scannet/scans  # SensReader exports: <scene>/color, depth, pose, intrinsic
+qa_root: data/benchmarks  # ScanQA_v1.0_val.json, v1_balanced_*_test_scannetv2.json, msqa_scannet_test.json
+splits_root: data/scannet/splits  # ScanNet's scannetv2_train.txt, scannetv2_val.txt
+
+scenes:
+  splits: [train, val]  # ScanNet's training scans (train-ae, train-splat) and the val scans asked about
+  missing: error  # skip: run on the scenes you exported, counted in the logs
+
+synth:
+  enabled: false  # checks the three roots above, writes only data/synth/disabled.json
+
+sample_frames:
+  count: 100  # the paper's 100 context views
+  seed: 0
+  vlm_size: 384
+  splat_height: 32
+  splat_width: 32
+
+make_tiny_vlm:
+  enabled: false  # checks the model directories below, writes only disabled.json
+
+extract_tokens:
+  # `hf download llava-hf/llava-onevision-qwen2-7b-ov-hf --revision <commit> --local-dir <this>`;
+  # put that commit in revision (recorded in every token store).
+  model: data/models/llava-onevision-qwen2-7b-ov-hf
+  revision: null
+  dtype: auto  # bf16 on CUDA
+  batch_size: 64
+  codec: zstd
+  level: 1
+
+train_ae:
+  encoder_dims: [2048, 1024, 512, 256]  # D = 3584 -> ... -> C = 256
+  decoder_dims: [512, 1024, 2048]
+  lr: 1.0e-4
+  weight_decay: 0.01
+  batch_size: 256
+  epochs: 100
+  frames_per_scene: 20
+  heldout_fraction: 0.1
+  buffer_frames: 8
+  eval_batch_size: 4096
+  read_workers: 8
+  threads: 0
+  seed: 0
+
+encode_targets:
+  batch_frames: 64
+
+score:
+  protocol: leo
+  prediction_field: prediction
+  judge: data/models/llava-onevision-qwen2-7b-ov-hf  # MSQA LLM-Match judge (MSR3D used GPT-4o)
+  judge_revision: null
+  judge_dtype: auto
+  judge_max_new_tokens: 16
+
+export_gaussians:
+  preview_views: 3
+  preview_scale: 4
+  threads: 0
+
+sampler: entropy
+
+select_tokens:
+  n_blocks: 44  # 44 x 729 = 32,076 tokens
+  order: score
+  seed: 0
+  chunk: 65536
+  fps_height: 7
+  neighbours: 10
+  entropy_precision: released  # from the released-parity branch (issue-15b)
+
+answer:
+  model: data/models/llava-onevision-qwen2-7b-ov-hf
+  revision: null
+  dtype: auto
+  datasets: [scanqa, sqa3d, msqa]
+  split: val  # ScanQA is scored on val; SQA3D and MSQA on their test files (named below)
+  files:
+    scanqa: ["ScanQA_v1.0_{split}.json"]
+    sqa3d: ["v1_balanced_questions_test_scannetv2.json",
+            "v1_balanced_sqa_annotations_test_scannetv2.json"]
+    msqa: ["msqa_scannet_test.json"]
+  instructions: {}  # the released answer protocol (issue-15b): no instruction,
+  max_new_tokens: 1024  # up to 1,024 new tokens,
+  postprocess: released  # and commas removed from the answer
+  batch_size: 8
+  use_cache: true
+
+lora:  # SplatTalk zero-shot; `-S lora.enabled=true` gives -ScanQA-FT (split train)
+  enabled: false
+  r: 16
+  alpha: 64
+  dropout: 0.05
+  lr: 1.0e-5
+  epochs: 1
+  batch_size: 1
+  weight_decay: 0.0
+  warmup_ratio: 0.03
+  schedule: cosine
+  max_grad_norm: 1.0
+  split: train
+  seed: 0
+
+train_splat:
+  steps: 300001  # the released config; the tested SplatTalk checkpoint is ~45k steps
+  context_views: 100
+  target_views: 100
+  lr: 1.0e-4
+  pct_start: 0.001
+  grad_clip: 0.01
+  lpips_net: vgg  # needs the VGG weights in TORCH_HOME
+  view_sampler: released  # per-step draw from the whole frame pool (issue-15b)
+  cycle_momentum: false  # the released one-cycle schedule (issue-15b)
+  loss:
+    rgb: 1.0
+    lpips: 0.05
+    code_mse: 1.0
+    code_cosine: 1.0
+  model:
+    mode: released  # the released architecture and forward (issue-15a)
+    backbone: tf_efficientnetv2_s.in21k_ft_in1k
+    pretrained: true
+    latent_dim: 64
+    num_views: 16
+    num_planes: 128
+    depth_candidates: 128
+    cv_channels: [64, 128, 256, 384]
+    decoder_channels: [256, 128, 64, 64]
+    near: 0.5
+    far: 15.0
+    color_from_pixels: false
+  checkpoint_every: 100
+  keep_checkpoints: 3
+  eval_targets: 4
+  threads: 0
+  seed: 0
+
+ablate:
+  samplers: [entropy, fps, random, density, frames]
+  blocks: [1, 44]
+  jobs: 1

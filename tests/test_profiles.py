@@ -1,0 +1,168 @@
+"""Profiles: complete params files, switched by `splattalk profile NAME`; the roots a real
+profile reads are checked by the disabled demo stages, naming the missing param."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+import yaml
+from profile_sections import PENDING, load_sections
+from typer.testing import CliRunner
+
+from pipeline.artifacts.user_data import MODEL_KEYS, ROOTS
+from pipeline.cli import app
+
+ROOT = Path(__file__).resolve().parents[1]
+PROFILES = ROOT / "profiles"
+runner = CliRunner()
+
+
+def test_params_yaml_is_the_demo_profile_byte_for_byte():
+    assert (ROOT / "params.yaml").read_bytes() == (PROFILES / "demo.yaml").read_bytes()
+
+
+@pytest.mark.parametrize("name", ["demo", "paper", "paper-0.5b"])
+def test_every_profile_is_a_complete_valid_params_file(name: str):
+    loaded, pending = load_sections(PROFILES / f"{name}.yaml")
+    assert pending <= {".".join(p) for p in PENDING}
+    roots = loaded["DataRoots"]
+    if name == "demo":
+        assert loaded["synth"].enabled and loaded["make_tiny_vlm"].enabled
+        assert roots.scenes_root.startswith("data/synth/")
+    else:  # a real profile: the user's folders, the demo stages off, the paper's sizes
+        assert not loaded["synth"].enabled and not loaded["make_tiny_vlm"].enabled
+        assert not roots.scenes_root.startswith("data/synth")
+        assert loaded["sample_frames"].count == 100
+        assert (loaded["sample_frames"].splat_height, loaded["sample_frames"].splat_width) == (
+            32, 32,
+        )  # fmt: skip
+        assert loaded["train_ae"].encoder_dims[-1] == 256
+        assert loaded["select_tokens"].n_blocks == 44
+        assert loaded["answer"].instructions == {} and loaded["answer"].max_new_tokens == 1024
+        assert loaded["lora"].enabled is False
+        assert loaded["extract_tokens"].model == loaded["answer"].model
+    data = yaml.safe_load((PROFILES / f"{name}.yaml").read_text())
+    assert set(yaml.safe_load((PROFILES / "demo.yaml").read_text())) == set(data)
+
+
+def test_the_paper_profiles_name_the_issue_15_parameters():
+    paper = yaml.safe_load((PROFILES / "paper.yaml").read_text())
+    assert paper["train_splat"]["model"]["mode"] == "released"
+    assert paper["train_splat"]["view_sampler"] == "released"
+    assert paper["select_tokens"]["entropy_precision"] == "released"
+    assert paper["answer"]["postprocess"] == "released"
+    assert "7b" in paper["answer"]["model"]
+    small = yaml.safe_load((PROFILES / "paper-0.5b.yaml").read_text())
+    assert "0.5b" in small["answer"]["model"] and small["train_splat"] == paper["train_splat"]
+
+
+def _checkout(tmp_path: Path) -> Path:
+    shutil.copytree(PROFILES, tmp_path / "profiles")
+    shutil.copy(ROOT / "params.yaml", tmp_path / "params.yaml")
+    return tmp_path
+
+
+def _profile(repo: Path, *args: str):
+    return runner.invoke(
+        app, ["profile", *args, "--profiles", str(repo / "profiles"),
+              "--params", str(repo / "params.yaml")],
+    )  # fmt: skip
+
+
+def test_switching_to_paper_and_back_restores_params_yaml(tmp_path: Path):
+    repo = _checkout(tmp_path)
+    committed = (repo / "params.yaml").read_bytes()
+    to_paper = _profile(repo, "paper")
+    assert to_paper.exit_code == 0, to_paper.output
+    assert to_paper.output == (
+        f"profile: {repo}/params.yaml is now {repo}/profiles/paper.yaml "
+        f"(was {repo}/profiles/demo.yaml)\n"
+    )
+    assert (repo / "params.yaml").read_bytes() == (repo / "profiles" / "paper.yaml").read_bytes()
+    back = _profile(repo, "demo")
+    assert back.exit_code == 0 and (repo / "params.yaml").read_bytes() == committed
+    again = _profile(repo, "demo")
+    assert again.exit_code == 0 and "already" in again.output
+    assert sorted(p.name for p in repo.iterdir()) == ["params.yaml", "profiles"]
+
+
+def test_local_edits_are_kept_unless_forced_and_then_backed_up(tmp_path: Path):
+    repo = _checkout(tmp_path)
+    edited = (repo / "params.yaml").read_text().replace("count: 16", "count: 8")
+    (repo / "params.yaml").write_text(edited)
+    refused = _profile(repo, "paper")
+    assert refused.exit_code == 2
+    assert "has edits that are in no profile" in refused.output and "--force" in refused.output
+    assert (repo / "params.yaml").read_text() == edited
+    forced = _profile(repo, "paper", "--force")
+    assert forced.exit_code == 0 and "params.yaml.bak" in forced.output
+    assert (repo / "params.yaml.bak").read_text() == edited
+    assert (repo / "params.yaml").read_bytes() == (repo / "profiles" / "paper.yaml").read_bytes()
+
+
+def test_an_unknown_profile_lists_the_known_ones(tmp_path: Path):
+    result = _profile(_checkout(tmp_path), "papr")
+    assert result.exit_code == 2
+    assert "no such profile (profiles: demo, paper, paper-0.5b)" in result.output
+
+
+def _paper_params(tmp_path: Path, **values: str) -> Path:
+    """The paper profile with its roots and model dirs pointing under `tmp_path`, made real
+    (except those named in `values`, set to the given missing paths)."""
+    data = yaml.safe_load((PROFILES / "paper.yaml").read_text())
+    for key in ROOTS:
+        data[key] = str(tmp_path / key)
+        (tmp_path / key).mkdir()
+    model = tmp_path / "model"
+    model.mkdir()
+    (model / "config.json").write_text("{}")
+    for key in MODEL_KEYS:
+        section, name = key.split(".")
+        data[section][name] = str(model)
+    for key, value in values.items():
+        section, _, name = key.partition("__")
+        if name:
+            data[section][name] = value
+        else:
+            data[section] = value
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+@pytest.mark.parametrize("root", sorted(ROOTS))
+def test_disabled_synth_names_a_missing_root(tmp_path: Path, root: str):
+    params = _paper_params(tmp_path, **{root: "/nowhere/at/all"})
+    out = tmp_path / "synth"
+    result = runner.invoke(app, ["synth", "--params", str(params), "--out", str(out)])
+    assert result.exit_code == 2
+    assert result.output == (
+        f"splattalk synth: error: {params}: {root}: no folder /nowhere/at/all ({ROOTS[root]})\n"
+    )
+    assert not out.exists()
+
+
+def test_disabled_synth_with_the_roots_there_writes_only_the_marker(tmp_path: Path):
+    params = _paper_params(tmp_path)
+    out = tmp_path / "synth"
+    result = runner.invoke(app, ["synth", "--params", str(params), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert [p.name for p in out.iterdir()] == ["disabled.json"]
+    assert sorted(p.name for p in (tmp_path / "scenes_root").iterdir()) == []
+
+
+@pytest.mark.parametrize("key", MODEL_KEYS)
+def test_disabled_make_tiny_vlm_names_a_missing_model_dir(tmp_path: Path, key: str):
+    section, name = key.split(".")
+    params = _paper_params(tmp_path, **{f"{section}__{name}": "data/models/absent"})
+    out = tmp_path / "tiny"
+    args = ["make-tiny-vlm", "--params", str(params), "--corpus", str(tmp_path), "--out", str(out)]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2
+    assert result.output == (
+        f"splattalk make-tiny-vlm: error: {params}: {key}: no model directory "
+        "data/models/absent (a local copy with config.json)\n"
+    )
+    assert not out.exists()
