@@ -69,7 +69,7 @@ def test_dvc_repro_runs_the_dag_then_is_up_to_date(clone: Path):
     # volatile (a timing, a path) lands in a tracked or cached file.
     assert sh(["git", "status", "--porcelain"], clone) == ""
     data = clone / "data"
-    scenes = sorted(p.name for p in (data / "scenes").iterdir() if p.is_dir())
+    scenes = sorted(p.name for p in (data / "synth" / "scenes").iterdir() if p.is_dir())
     assert scenes
     for per_scene in ("views", "tokens", "targets"):
         assert sorted(v.stem for v in (data / per_scene).glob("*.zarr")) == scenes, per_scene
