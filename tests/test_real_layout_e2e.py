@@ -42,7 +42,8 @@ def tiny_paper(profiles: Path) -> dict:
     for section in ("train_ae", "encode_targets", "export_gaussians"):
         profile[section] = demo[section]
     released = {k: v for k, v in paper["train_splat"].items() if k not in demo["train_splat"]}
-    profile["train_splat"] = demo["train_splat"] | released | {"steps": 4, "checkpoint_every": 4}
+    short = {"steps": 4, "pct_start": 0.3, "checkpoint_every": 4}
+    profile["train_splat"] = demo["train_splat"] | released | short
     profile["train_splat"]["model"] = demo["train_splat"]["model"] | {
         k: v for k, v in paper["train_splat"]["model"].items()
         if k not in demo["train_splat"]["model"]

@@ -8,7 +8,15 @@ import dataclasses
 from typing import Any
 
 from pipeline.core.params import check, param, seed_param
-from pipeline.vlm.configs import make_config, make_processor, random_model, save_generation_config
+from pipeline.vlm.configs import (
+    QWEN2,
+    QWEN2_COMMON,
+    SIGLIP_SO400M_384,
+    make_config,
+    make_processor,
+    random_model,
+    save_generation_config,
+)
 from pipeline.vlm.model import IMAGE_TOKEN, SYSTEM_PROMPT, VIDEO_TOKEN
 
 # Qwen2's ChatML specials; `<image>` / `<video>` are LLaVA-OneVision's placeholders.
@@ -33,6 +41,7 @@ CHAT_TEMPLATE = (
     "{%- endfor -%}"
     "{%- if add_generation_prompt -%}{{ '<|im_start|>assistant\\n' }}{%- endif -%}"
 )
+
 
 @dataclasses.dataclass
 class TinyVLMParams:
@@ -89,9 +98,7 @@ def train_tokenizer(texts: list[str], vocab_size: int) -> Any:
 def build(params: TinyVLMParams, texts: list[str]) -> tuple[Any, Any]:
     """(model, processor) for `params`, trained and initialised in memory."""
     check(params, "make_tiny_vlm params")
-    side = params.image_size // params.patch_size
     bpe = train_tokenizer(texts, params.vocab_size)
-    ids = {tok: bpe.token_to_id(tok) for tok in SPECIAL_TOKENS}
     vision = {
         "hidden_size": params.vision_hidden,
         "intermediate_size": params.vision_intermediate,
@@ -110,17 +117,32 @@ def build(params: TinyVLMParams, texts: list[str]) -> tuple[Any, Any]:
         "max_position_embeddings": params.max_positions,
         "tie_word_embeddings": False,
         "bos_token_id": None,
-        "eos_token_id": ids[IM_END],
-        "pad_token_id": ids[PAD],
     }
+    return assemble(vision, text, bpe, params.seed)
+
+
+def build_known(
+    size: str, texts: list[str], seed: int = 0, vocab_size: int = 600
+) -> tuple[Any, Any]:
+    """A randomly initialised model of the real LLaVA-OneVision `size` ("0.5b" | "7b") config,
+    with the in-code tokenizer in place of Qwen2's (its ids lie inside the real vocabulary)."""
+    return assemble(SIGLIP_SO400M_384, {**QWEN2_COMMON, **QWEN2[size]},
+                    train_tokenizer(texts, vocab_size), seed)  # fmt: skip
+
+
+def assemble(vision: dict[str, Any], text: dict[str, Any], bpe: Any, seed: int) -> tuple[Any, Any]:
+    """(model, processor): SigLIP and Qwen2 hyper-parameters, the tokenizer's special ids."""
+    ids = {tok: bpe.token_to_id(tok) for tok in SPECIAL_TOKENS}
+    text = {**text, "eos_token_id": ids[IM_END], "pad_token_id": ids[PAD]}
     config = make_config(
         vision, text, image_token_id=ids[IMAGE_TOKEN], video_token_id=ids[VIDEO_TOKEN]
     )
-    model = random_model(config, seed=params.seed)
+    model = random_model(config, seed=seed)
     save_generation_config(model, eos_token_id=ids[IM_END], pad_token_id=ids[PAD])
+    side = vision["image_size"] // vision["patch_size"]
     processor = make_processor(
         bpe,
-        params.image_size,
+        vision["image_size"],
         num_image_tokens=side * side,
         chat_template=CHAT_TEMPLATE,
         special={"eos": IM_END, "pad": PAD},
