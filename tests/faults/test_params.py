@@ -198,7 +198,7 @@ DATASETS = "datasets must be a list of strings, each one of scanqa, sqa3d, msqa,
             'schedule must be one of cosine, constant, not "linear"',
         ),
         (
-            ["synth", "--scenes-out", "s", "--qa-out", "q", "--splits-out", "p"],
+            ["synth", "--out", "s"],
             "synth",
             "objects_min: 5\n  objects_max: 3",
             "objects_min must be <= objects_max (3), not 5",
