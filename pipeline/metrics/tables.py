@@ -1,14 +1,16 @@
 """The paper's results tables in Markdown: our run's row beside the paper's published rows.
 
 Table 1 is ScanQA (val) + SQA3D (test) in the paper's columns (BLEU stays in the metrics
-files), Table 2 is MSR3D's LLM-Match by question type. The
-published rows live in `paper_results.yaml` (package data, with their source); every row
-the paper printed is labelled "(paper)" so it is never mistaken for a number of this run.
+files), Table 2 is MSR3D's LLM-Match by question type. The published rows (every cell of
+the paper's Tables 1-4, baselines included) live in `paper_results.yaml` (package data,
+with their source); every row the paper printed is labelled "(paper)" so it is never
+mistaken for a number of this run.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable, Sequence
 from importlib import resources
 from typing import Any
 
@@ -62,14 +64,26 @@ def _cell(value: float | None) -> str:
     return "–" if value is None else f"{value:.1f}"
 
 
-def markdown_table(columns: tuple[Column, ...], rows: list[tuple[str, dict[str, Any]]]) -> str:
-    """Rows of (label, {dataset: metrics}) under `columns`; a missing number prints as '–'."""
+def published_cell(value: float | None) -> str:
+    """A published number as printed: one decimal, two where the paper gives two (26.73)."""
+    if value is None:
+        return "–"
+    return f"{value:.1f}" if round(value, 1) == value else f"{value:.2f}"
+
+
+def markdown_table(
+    columns: Sequence[Column],
+    rows: list[tuple[str, dict[str, Any]]],
+    cell: Callable[[float | None], str] = _cell,
+) -> str:
+    """Rows of (label, {dataset: metrics}) under `columns`, each number printed by `cell`
+    (one decimal); a missing number prints as '–'."""
     lines = [
         "| Method | " + " | ".join(header for _, _, header in columns) + " |",
         "|---|" + "---:|" * len(columns),
     ]
     for label, by_dataset in rows:
-        cells = [_cell(lookup(by_dataset.get(d, {}), key)) for d, key, _ in columns]
+        cells = [cell(lookup(by_dataset.get(d, {}), key)) for d, key, _ in columns]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -87,8 +101,14 @@ def run_label(settings: RunSettings, results: dict[str, dict[str, Any]]) -> str:
     return f"**this run**: {settings.sampler}, {blocks}, {tuned}, `{settings.model}`"
 
 
+def paper_label(row: dict[str, Any]) -> str:
+    """A published row's label: its name, its group where the paper gives one, "(paper)"."""
+    group = f" [{row['group']}]" if row.get("group") else ""
+    return f"{row['label']}{group} (paper)"
+
+
 def _paper_rows(table: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
-    return [(f"{row['label']} (paper)", row) for row in table["rows"]]
+    return [(paper_label(row), row) for row in table["rows"]]
 
 
 def render(results: dict[str, dict[str, Any]], settings: RunSettings, split: str) -> str:

@@ -36,7 +36,8 @@ METRICS_DIR = "reports/metrics"
 COLUMNS: tuple[tables.Column, ...] = (
     *tables.TABLE1,
     ("msqa", "LLM-Match.Overall", "MSR3D LLM-Match"),
-    ("msqa", "EM@1", "MSR3D EM@1"),  # paper Table 4 scores MSR3D by EM@1
+    ("msqa", "EM@1", "MSR3D EM@1"),  # paper Table 4 scores MSR3D by EM@1 and EM@1-R
+    ("msqa", "EM@1-R", "MSR3D EM@1-R"),
 )
 CHART_COLUMNS = ("ScanQA EM@1-R", "SQA3D EM@1-R", "MSR3D LLM-Match")
 
@@ -156,11 +157,19 @@ def render(grid: list[Variant], results: dict[str, dict[str, dict[str, Any]]], s
         if not ours:
             continue
         rows = [(_row_label(v, results[v.name]), results[v.name]) for v in ours]
-        rows += [
-            (f"{row.get('label') or _blocks_label(row['blocks'])} (paper)", row)
+        published = [
+            (tables.paper_label(row) if "label" in row else f"{_blocks_label(row['blocks'])} "
+             "(paper)", row)
             for row in paper[section]["rows"]
-        ]
-        parts += ["", f"## {title}", "", tables.markdown_table(COLUMNS, rows), ""]
+        ]  # fmt: skip
+        own_columns = paper[section].get("columns")  # the paper's printed columns (Table 3)
+        if own_columns:
+            columns = [tuple(c) for c in own_columns]
+            table = tables.markdown_table(COLUMNS, rows) + "\n\nThe paper's table, as printed:\n\n"
+            table += tables.markdown_table(columns, published, tables.published_cell)
+        else:
+            table = tables.markdown_table(COLUMNS, rows + published)
+        parts += ["", f"## {title}", "", table, ""]
         parts.append(paper[section]["note"].strip())
     if missing:
         parts += ["", f"Failed or missing experiments: {', '.join(missing)}."]

@@ -85,9 +85,13 @@ def test_report_only_writes_tables_and_chart(fixtures: Path, tmp_path: Path, mon
     text = md.read_text()
     assert "| `ablate-sampler-fps`: fps | 0.0 |" in text
     assert "| `ablate-blocks-1`: 1 block (729 tokens) | 0.0 |" in text
-    # The paper's Table 4 cells sit under ScanQA EM@1, EM@1-R and MSR3D EM@1.
+    # The paper's Table 4 cells sit under ScanQA, SQA3D and MSR3D EM@1 and EM@1-R;
+    # its Table 3 is a table of its own, in its printed columns, two decimals for Avg.
+    assert '| Random (paper) | 17.0 | 13.8 | 62.1 | 14.0 | 26.73 |' in text
+    assert '| Method | EM@1 | "METEOR" | "ROUGE" | "SPICE" | Avg |' in text
     assert (
-        "| 44 blocks (32,076 tokens) (paper) | – | – | – | 17.1 | 32.2 | – | – | – | 14.1 |" in text
+        "| 44 blocks (32,076 tokens) (paper) | – | – | – | 17.1 | 32.2 | 26.1 | 41.3 | – | 14.1 "
+        "| 23.3 |" in text
     )
     with Image.open(png) as image:
         assert image.format == "PNG" and image.width > 200

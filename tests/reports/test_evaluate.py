@@ -82,9 +82,12 @@ def test_metrics_files_and_the_paper_layout(workspace: Path):
     ours = next(line for line in text.splitlines() if "**this run**" in line)
     assert "entropy, 44 blocks (used 2.5), zero-shot, `tiny`" in ours
     assert ours.endswith("| – | – | – | – | – | 40.0 | 80.0 |")  # ScanQA not answered here
-    assert "| LLaVA-OV (paper) | 50.0 | 13.0 | 29.4 | 15.6 | 32.5 | 25.4 | 35.8 |" in text
+    llava = "| LLaVA-OV [2D LMM (I)] (paper) | 50.0 | 13.0 | 29.4 | 15.6 | 32.5 | 25.4 | 35.8 |"
+    assert llava in text
+    assert "| LEO [Finetuned 3D LMM (PC+I)] (paper) | 101.4 | 20.0 | 49.2 | 24.5 | 47.6 |" in text
     assert (
-        "| SplatTalk (zero-shot) (paper) | 19.6 | 60.3 | 44.0 | 35.8 | 35.5 | 61.8 | 41.8 |" in text
+        "| SplatTalk (zero-shot) [I] (paper) | 19.6 | 60.3 | 44.0 | 35.8 | 35.5 | 61.8 | 41.8 |"
+        in text
     )
 
 

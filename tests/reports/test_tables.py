@@ -38,14 +38,30 @@ def test_every_published_number_lands_in_a_printed_column():
         "table1": {(d, k) for d, k, _ in tables.TABLE1},
         "table2": {(d, k) for d, k, _ in tables.TABLE2},
         "token_count": {(d, k) for d, k, _ in ABLATION},
-        "sampler": {(d, k) for d, k, _ in ABLATION},
+        "sampler": {(d, k) for d, k, _ in paper["sampler"]["columns"]},  # its own columns
     }
     count = 0
     for section, keys in printed.items():
         for row in paper[section]["rows"]:
-            for dataset in {"scanqa", "sqa3d", "msqa"} & set(row):
+            for dataset in {"scanqa", "sqa3d", "msqa", "table3"} & set(row):
                 for key, value in _cells(row[dataset]):
                     assert (dataset, key) in keys, (section, row, key)
-                    assert 0 <= value <= 100, (section, row, key, value)
+                    assert 0 <= value <= 102, (section, row, key, value)  # LEO: CIDEr 101.4
                     count += 1
-    assert count == 26 + 21 + 6  # the transcribed cells of Tables 1, 2 and 4
+    # every published cell of Tables 1 (21 rows), 2 (5 x 7), 4 (2 x 6) and 3 (4 x 5)
+    assert count == 95 + 35 + 12 + 20
+
+
+def test_published_rows_match_the_papers_headline_cells():
+    """Spot checks against the paper's text: SplatTalk zero-shot, the Table 3 caveat."""
+    paper = tables.paper_results()
+    (splattalk,) = [r for r in paper["table1"]["rows"] if r["label"] == "SplatTalk (zero-shot)"]
+    assert splattalk["sqa3d"] == {"EM@1": 26.1, "EM@1-R": 41.3}
+    (entropy,) = [r for r in paper["sampler"]["rows"] if r["label"] == "Entropy"]
+    # the column printed "ROUGE" holds Table 1's CIDEr, the one printed "SPICE" its METEOR
+    assert entropy["scanqa"]["ROUGE_L"] == splattalk["scanqa"]["CIDEr"]
+    assert entropy["scanqa"]["SPICE"] == splattalk["scanqa"]["METEOR"]
+    for row in paper["sampler"]["rows"]:
+        cells = [row["scanqa"][k] for k in ("EM@1", "METEOR", "ROUGE_L", "SPICE")]
+        assert abs(sum(cells) / 4 - row["table3"]["Avg"]) < 0.01, row
+    assert "not re-checked" not in paper["source"] and "(paper)" in tables.paper_label(entropy)
