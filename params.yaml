@@ -27,7 +27,8 @@ synth:  # procedural rooms for the demo and CI (not used with real ScanNet)
   jpeg_quality: 95
 
 sample_frames:
-  count: 16  # paper: 100 context views
+  count: 16  # context views (export-gaussians' model input); paper: 100
+  pool: 0  # frames kept, uniform: 0 = every usable frame (train-splat draws from them)
   seed: 0
   vlm_size: 384  # LLaVA-OneVision SigLIP input, 384 x 384
   splat_height: 32  # paper: 32 x 32
@@ -83,7 +84,7 @@ score:  # splattalk score and the evaluate stage (README "Scoring")
   judge_dtype: auto
   judge_max_new_tokens: 16
 
-export_gaussians:  # the model always takes all of a scene's views as context (paper: 100)
+export_gaussians:  # the model takes the views store's context views (paper: 100)
   preview_views: 3  # rows of reports/previews/<scene>.png, uniform over the frames
   preview_scale: 4  # each 32x32 panel upscaled to 128x128 (nearest neighbour)
   threads: 1  # torch intra-op threads (0 = torch default); paper/GPU: 0
@@ -134,8 +135,10 @@ train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values besi
   steps: 120  # paper: 300001 (the tested SplatTalk checkpoint is ~45k steps)
   context_views: 4  # paper: 100
   target_views: 2  # paper: 100
+  view_sampler: released  # from the whole pool per step (as released) | fixed: context only
   lr: 1.0e-3  # paper: 1e-4 (a few dozen steps need a faster schedule)
   pct_start: 0.05  # paper: 0.001
+  cycle_momentum: false  # Adam's beta1 stays 0.9, as released (torch's OneCycleLR default: true)
   grad_clip: 1.0  # paper: 0.01
   lpips_net: alex  # paper: vgg; random backbone unless the weights are in TORCH_HOME
   loss:

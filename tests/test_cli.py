@@ -47,7 +47,7 @@ def test_summary_line_and_seed_override(tmp_path: Path):
         assert result.exit_code == 0, result.output
         summary = result.stderr.strip().splitlines()[-1]
         assert re.fullmatch(r"sample-frames: 1 scenes in [\d.]+ s \([\d.]+ scenes/s\); .*", summary)
-        picks[seed] = read_views(out / "scene0001_00.zarr").frame_ids.tolist()
+        picks[seed] = read_views(out / "scene0001_00.zarr").context_views().frame_ids.tolist()
     assert len({tuple(p) for p in picks.values()}) > 1
 
 

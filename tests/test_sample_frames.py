@@ -11,9 +11,11 @@ from PIL import Image
 from scannet_factory import make_scene
 
 from pipeline.artifacts.views import open_views, read_views
+from pipeline.core.errors import InputError
+from pipeline.core.params import check
 from pipeline.stages.sample_frames import CropGeometry, SampleFramesParams, choose_frames, run
 
-PARAMS = SampleFramesParams(count=4, seed=3, vlm_size=24, splat_height=8, splat_width=8)
+PARAMS = SampleFramesParams(count=4, pool=4, seed=3, vlm_size=24, splat_height=8, splat_width=8)
 
 
 def tree_digest(root: Path) -> dict[str, str]:
@@ -97,3 +99,31 @@ def test_two_runs_are_byte_identical_and_a_rerun_skips(scenes: Path, tmp_path: P
 def test_one_scene_only(scenes: Path, tmp_path: Path):
     written = run(PARAMS, scenes, tmp_path / "views", only_scene="scene0002_00")
     assert [p.name for p in written] == ["scene0002_00.zarr"]
+
+
+def test_the_pool_keeps_every_usable_frame_and_marks_the_context(scenes: Path, tmp_path: Path):
+    """`pool: 0` keeps all 9 frames; its context rows are the frames a `pool: count` store
+    holds, which export-gaussians takes as the model's context."""
+    run(PARAMS, scenes, tmp_path / "small")
+    pooled = SampleFramesParams(**{**PARAMS.__dict__, "pool": 0})
+    run(pooled, scenes, tmp_path / "all")
+    small = read_views(tmp_path / "small" / "scene0001_00.zarr")
+    full = read_views(tmp_path / "all" / "scene0001_00.zarr", vlm=False)
+    assert full.frame_ids.tolist() == list(range(9)) and full.rgb_vlm is None
+    assert small.context.tolist() == [0, 1, 2, 3]
+    context = full.context_views()
+    assert context.frame_ids.tolist() == small.frame_ids.tolist()
+    assert np.array_equal(context.rgb, small.rgb) and np.array_equal(context.c2w, small.c2w)
+    assert np.array_equal(context.depth, small.depth)
+    # a pool between count and every frame: uniform frames, the context among them
+    six = SampleFramesParams(**{**PARAMS.__dict__, "pool": 6})
+    run(six, scenes, tmp_path / "six")
+    views = read_views(tmp_path / "six" / "scene0001_00.zarr")
+    assert len(views.frame_ids) == 6 and len(views.context) == 4
+    assert set(np.diff(views.frame_ids).tolist()) <= {1, 2}
+
+
+def test_a_pool_smaller_than_count_is_refused():
+    with pytest.raises(InputError, match="pool must be 0 .* or >= count"):
+        check(SampleFramesParams(count=4, pool=3), "sample_frames params")
+    check(SampleFramesParams(count=4, pool=4), "sample_frames params")

@@ -1,7 +1,8 @@
-"""The views store `data/views/<scene>.zarr`: the sampled frames of one scene (docs/design.md).
+"""The views store `data/views/<scene>.zarr`: the frame pool of one scene (docs/design.md).
 
 frame_ids int64 [F]   c2w float64 [F,4,4]   K float64 [F,3,3] (intrinsics of `rgb`)
 rgb_vlm uint8 [F,Hv,Wv,3]   rgb uint8 [F,h,w,3]   depth float32 [F,h,w] (optional, metres)
+context int64 [V]: ascending rows of the scene's V context views (export's model input)
 attrs: scene_id, source_size [W,H], crop [x0,y0,x1,y1] (normalised box of `rgb` in the frame)
 """
 
@@ -25,11 +26,30 @@ class Views:
     frame_ids: np.ndarray
     c2w: np.ndarray
     K: np.ndarray
-    rgb_vlm: np.ndarray
+    rgb_vlm: np.ndarray | None  # None when read with `vlm=False`
     rgb: np.ndarray
     source_size: tuple[int, int]
     crop: tuple[float, float, float, float]
     depth: np.ndarray | None = None
+    context: np.ndarray | None = None  # rows of the context views; None: every row
+
+    def __post_init__(self) -> None:
+        if self.context is None:
+            self.context = np.arange(len(self.frame_ids), dtype=np.int64)
+
+    def context_views(self) -> Views:
+        """The context rows only (what export-gaussians feeds the model), as a store of them."""
+        rows = self.context
+        return dataclasses.replace(
+            self,
+            frame_ids=self.frame_ids[rows],
+            c2w=self.c2w[rows],
+            K=self.K[rows],
+            rgb_vlm=None if self.rgb_vlm is None else self.rgb_vlm[rows],
+            rgb=self.rgb[rows],
+            depth=None if self.depth is None else self.depth[rows],
+            context=np.arange(len(rows), dtype=np.int64),
+        )
 
 
 def _expected(f: int, vlm: tuple[int, int], splat: tuple[int, int]) -> dict[str, tuple]:
@@ -54,6 +74,7 @@ def write_views(path: Path, views: Views, attrs: dict) -> None:
         "K": views.K,
         "rgb_vlm": views.rgb_vlm,
         "rgb": views.rgb,
+        "context": views.context,
     }
     if views.depth is not None:
         arrays["depth"] = views.depth
@@ -73,7 +94,8 @@ def write_views(path: Path, views: Views, attrs: dict) -> None:
 def open_views(path: Path | str) -> zarr.Group:
     """Open a views store read-only, checking every array's dtype and shape against the contract."""
     path = Path(path)
-    group, members = open_store(path, "views store", ("frame_ids", "c2w", "K", "rgb_vlm", "rgb"))
+    required = ("frame_ids", "c2w", "K", "rgb_vlm", "rgb", "context")
+    group, members = open_store(path, "views store", required)
     for key in ("scene_id", "source_size", "crop"):
         if key not in group.attrs:
             raise InputError(path, f"views store lacks the attribute '{key}'")
@@ -89,21 +111,33 @@ def open_views(path: Path | str) -> zarr.Group:
                 path / name,
                 f"expected {dtype} {list(shape)}, found {array.dtype} {list(array.shape)}",
             )
+    context = read(members["context"], store=path)
+    if context.ndim != 1 or str(context.dtype) != "int64" or len(context) == 0:
+        raise InputError(path / "context", f"expected int64 [V], found {context.dtype} "
+                                           f"{list(context.shape)}")  # fmt: skip
+    if np.any(np.diff(context) <= 0) or context[0] < 0 or context[-1] >= f:
+        raise InputError(path / "context", f"rows must be ascending, distinct and in [0, {f})")
     return group
 
 
-def read_views(path: Path | str) -> Views:
-    """Load a whole views store (small: tens of frames at 384^2 and 32^2) into memory."""
+def read_views(path: Path | str, vlm: bool = True) -> Views:
+    """Load a views store into memory; `vlm=False` leaves out `rgb_vlm` (the 384^2 frames,
+    by far the largest array, which only extract-tokens reads)."""
     group = open_views(path)
-    members = {name: read(array, store=path) for name, array in group.arrays()}
+    members = {
+        name: read(array, store=path)
+        for name, array in group.arrays()
+        if vlm or name != "rgb_vlm"
+    }
     return Views(
         scene_id=str(group.attrs["scene_id"]),
         frame_ids=members["frame_ids"],
         c2w=members["c2w"],
         K=members["K"],
-        rgb_vlm=members["rgb_vlm"],
+        rgb_vlm=members.get("rgb_vlm"),
         rgb=members["rgb"],
         source_size=tuple(group.attrs["source_size"]),
         crop=tuple(group.attrs["crop"]),
         depth=members.get("depth"),
+        context=members["context"],
     )

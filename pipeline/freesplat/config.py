@@ -16,6 +16,10 @@ from pipeline.core.params import from_mapping, param
 class FreeSplatConfig:
     """Every width and constant of the model, grouped by the module that uses it."""
 
+    # ours: this repository's model (the default); released: the released SplatTalk's
+    # architecture and forward semantics, and its LPIPS input scaling in training
+    mode: str = param("ours", choices=("ours", "released"))
+
     # encoder.py: timm backbone (features_only, strides 2..32) + full-resolution RGB skip
     backbone: str = "tf_efficientnetv2_s.in21k_ft_in1k"  # ImageNet-21k weights, as released
     pretrained: bool = True

@@ -1,4 +1,9 @@
-"""Training scenes: a views store joined with its targets store, and the per-step view sampler."""
+"""Training scenes: a views store joined with its targets store, and the per-step view samplers.
+
+`fixed` draws a step's views from the store's context rows (the `count` frames of
+sample-frames); `released` draws them, as the released SplatTalk training does, from the
+store's whole frame pool (docs/freesplat.md, "Views per step").
+"""
 
 from __future__ import annotations
 
@@ -24,6 +29,7 @@ class Scene:
     c2w: Tensor  # [F, 4, 4]
     codes: Tensor  # [F, h, w, C] float32: the 27x27 codes resampled over rgb's crop
     depth: Tensor | None  # [F, h, w] metres, for evaluation only
+    context: np.ndarray  # [V] ascending rows of the context views (the views store's)
 
     def to(self, device: torch.device) -> Scene:
         moved = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
@@ -51,7 +57,7 @@ def crop_codes(codes: Tensor, crop: tuple[float, float, float, float], size: tup
 
 def load_scene(views_path: Path, targets_path: Path) -> Scene:
     """Read a views store and its targets store, checking that their frames agree."""
-    views = read_views(views_path)
+    views = read_views(views_path, vlm=False)
     _, members = open_store(targets_path, "targets store", ("codes", "frame_ids"))
     frame_ids = read(members["frame_ids"], store=targets_path)
     if not np.array_equal(frame_ids, views.frame_ids):
@@ -69,6 +75,7 @@ def load_scene(views_path: Path, targets_path: Path) -> Scene:
             torch.from_numpy(read(codes, store=targets_path).astype(np.float32)), views.crop, size
         ),
         depth=None if views.depth is None else torch.from_numpy(views.depth),
+        context=views.context,
     )
 
 
@@ -83,26 +90,61 @@ def load_scenes(views_dir: Path, targets_dir: Path) -> list[Scene]:
     return [load_scene(p, Path(targets_dir) / p.name) for p in paths]
 
 
+VIEW_SAMPLERS = ("fixed", "released")
+
+
 def context_indices(n_frames: int, n_context: int, start: int) -> np.ndarray:
-    """n_context frames uniform over the sequence from `start`, wrapping round (as released)."""
+    """min(n_context, n_frames) distinct frames uniform over the sequence from `start`,
+    wrapping round: (start + floor(i n_frames / n)) mod n_frames, in exact arithmetic."""
     n = min(n_context, n_frames)
     return (start + np.floor(np.arange(n) * n_frames / n).astype(np.int64)) % n_frames
+
+
+def released_context(n_frames: int, n_context: int, start: int) -> np.ndarray:
+    """The released sampler's context views: `torch.linspace(start, start + n_frames,
+    n_context + 1, dtype=int64)[:-1] % n_frames`, its arithmetic reproduced: a float64 step
+    n_frames / n_context, points before the midpoint counted from `start` and the others back
+    from the end, each truncated. More views than frames repeat frames, as released."""
+    steps = n_context + 1
+    step = n_frames / n_context
+    i = np.arange(n_context)
+    from_start = start + step * i
+    from_end = (start + n_frames) - step * (steps - 1 - i)
+    points = np.where(i < steps // 2, from_start, from_end)
+    return np.trunc(points).astype(np.int64) % n_frames
 
 
 @dataclasses.dataclass
 class Batch:
     scene: int
-    context: np.ndarray  # [V] frame indices, in fusion order
-    targets: np.ndarray  # [T] frame indices, drawn with replacement
+    context: np.ndarray  # [V] frame rows, in fusion order
+    targets: np.ndarray  # [T] frame rows, drawn with replacement
 
 
 def sample_batch(
-    n_frames: list[int], n_context: int, n_targets: int, seed: int, step: int, rank: int
+    pools: list[tuple[int, np.ndarray]],
+    n_context: int,
+    n_targets: int,
+    seed: int,
+    step: int,
+    rank: int,
+    sampler: str = "released",
 ) -> Batch:
-    """The views of one training step: a function of (seed, step, rank) only, so a resumed run
-    draws exactly the batches an uninterrupted one would."""
+    """The views of one training step; `pools[s]` = (frames in scene s's store, its context
+    rows). A function of (seed, step, rank) only, so a resumed run draws exactly the batches
+    an uninterrupted one would. The scene is uniform; then
+    - `released`: `released_context` from a uniform start over all F frames, and targets
+      uniform over all F frames (with replacement, contexts included), as released;
+    - `fixed`: the same draw restricted to the V context rows: `context_indices` over them
+      from a uniform start, targets uniform over them."""
     rng = np.random.default_rng([seed, step, rank])
-    scene = int(rng.integers(len(n_frames)))
-    frames = n_frames[scene]
-    context = context_indices(frames, n_context, int(rng.integers(frames)))
-    return Batch(scene, context, rng.integers(frames, size=n_targets))
+    scene = int(rng.integers(len(pools)))
+    frames, rows = pools[scene]
+    if sampler == "released":
+        context = released_context(frames, n_context, int(rng.integers(frames)))
+        return Batch(scene, context, rng.integers(frames, size=n_targets))
+    if sampler != "fixed":
+        raise ValueError(f"view sampler must be one of {VIEW_SAMPLERS}, not {sampler!r}")
+    n = len(rows)
+    context = rows[context_indices(n, n_context, int(rng.integers(n)))]
+    return Batch(scene, context, rows[rng.integers(n, size=n_targets)])

@@ -1,4 +1,9 @@
-"""Training loss: MSE(RGB) + w LPIPS + MSE(codes) + (1 - cosine) per pixel, and metrics."""
+"""Training loss: MSE(RGB) + w LPIPS + MSE(codes) + (1 - cosine) per pixel, and metrics.
+
+LPIPS takes images in [-1, 1]. The default (`model.mode: ours`) maps the [0, 1] renders
+there (`normalize=True`), the correct use; `model.mode: released` passes them unscaled as
+the released code does, so LPIPS compares them as the top half of its input range.
+"""
 
 from __future__ import annotations
 
@@ -47,10 +52,11 @@ def make_lpips(net: str) -> tuple[nn.Module, bool]:
 class SplatLoss(nn.Module):
     """The weighted sum of the four terms; `forward` also returns each term, detached."""
 
-    def __init__(self, weights: LossWeights, lpips_net: str):
+    def __init__(self, weights: LossWeights, lpips_net: str, mode: str = "ours"):
         super().__init__()
         self.weights = weights
         self.lpips, self.lpips_real = make_lpips(lpips_net)
+        self.normalize = mode != "released"  # released: [0, 1] images go in unscaled
 
     def forward(
         self, rgb: Tensor, rgb_gt: Tensor, codes: Tensor, codes_gt: Tensor
@@ -59,7 +65,7 @@ class SplatLoss(nn.Module):
         w = self.weights
         mse = (rgb - rgb_gt).square().mean()
         perceptual = self.lpips(
-            rgb.permute(0, 3, 1, 2), rgb_gt.permute(0, 3, 1, 2), normalize=True
+            rgb.permute(0, 3, 1, 2), rgb_gt.permute(0, 3, 1, 2), normalize=self.normalize
         ).mean()
         code_mse = (codes - codes_gt).square().mean()
         cosine = nn.functional.cosine_similarity(codes, codes_gt, dim=-1).mean()

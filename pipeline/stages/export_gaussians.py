@@ -1,6 +1,8 @@
 """The `export-gaussians` stage: the trained splat model -> `data/gaussians/<scene>.parquet`.
 
-Per scene, every view of `data/views/<scene>.zarr` is the model's context; its fused
+Per scene, the context views of `data/views/<scene>.zarr` (its `context` rows: the `count`
+frames sample-frames spaced uniformly, however large the store's pool) are the model's
+context; its fused
 Gaussians go to `<scene>.parquet` (docs/design.md schema; metadata `model` = SHA-256 of the
 checkpoint weights, `fingerprint` = what the scene was built from) and `<scene>.ply` (the
 standard 3DGS layout, SH turned into world space), and a preview PNG of a few views
@@ -49,7 +51,7 @@ OUTPUT_SUFFIXES = (".parquet", ".ply", ".png")
 @dataclasses.dataclass
 class ExportGaussiansParams:
     """The `export_gaussians` section of params.yaml (only the previews are tunable: the
-    model always takes all of a scene's views as context, as the paper does)."""
+    model always takes a scene's context views, 100 uniform ones in the paper)."""
 
     preview_views: int = param(3, ge=1)  # rows of the preview, uniform over the scene's frames
     preview_scale: int = param(4, ge=1)  # nearest-neighbour upscaling of each panel (32 -> 128)
@@ -163,8 +165,9 @@ def run(
             prune_stale([out, previews_dir], keep, OUTPUT_SUFFIXES, "exports", prune)
         for path in track(mine, "exporting Gaussians"):
             scene = path.stem
-            views = read_views(path)
+            views = read_views(path, vlm=False)
             check_views(path, views)
+            views = views.context_views()
             expected = fingerprint(
                 VERSION, model_hash, views.frame_ids, views.rgb, views.K, views.c2w
             )

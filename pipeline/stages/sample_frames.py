@@ -1,6 +1,10 @@
-"""The `sample-frames` stage: F frames per scene, uniform over the frames with a finite pose.
+"""The `sample-frames` stage: a pool of frames per scene, uniform over the frames with a
+finite pose, and the `count` context views among them.
 
-For each frame it writes the whole frame squash-resized to the VLM's input size (as
+The pool is every usable frame (`pool: 0`, what the released training draws its views from)
+or `pool` frames; the context views are `count` of the pool's rows, uniform from a seeded
+random start (with `pool: 0` they are the frames a `pool: count` store holds). For each
+frame it writes the whole frame squash-resized to the VLM's input size (as
 LLaVA-OneVision's processor does) and the splat-model input: resized so that it covers
 the splat size, centre-cropped, with the intrinsics moved along.
 """
@@ -22,18 +26,27 @@ from pipeline.core.fingerprint import file_sha256, fingerprint, is_done, stamp_s
 from pipeline.core.params import check, param, seed_param
 from pipeline.core.progress import StageTimer, console, track
 
-STORE_VERSION = 1
+STORE_VERSION = 2
 
 
 @dataclasses.dataclass
 class SampleFramesParams:
     """`sample_frames` section of params.yaml."""
 
-    count: int = param(100, ge=1)  # frames per scene (the paper: 100 context views)
-    seed: int = seed_param()  # random start of the uniform grid, per scene
+    count: int = param(100, ge=1)  # context views per scene (the paper: 100)
+    pool: int = param(0, ge=0)  # frames kept, uniform: 0 = every usable frame (as released)
+    seed: int = seed_param()  # random start of the uniform grids, per scene
     vlm_size: int = param(384, ge=1)  # LLaVA-OneVision's SigLIP input (384 x 384)
     splat_height: int = param(32, ge=1)  # the splat model's input (32 x 32 in the paper)
     splat_width: int = param(32, ge=1)
+
+    def relations(self) -> list[tuple[bool, str]]:
+        return [
+            (
+                self.pool == 0 or self.pool >= self.count,
+                f"pool must be 0 (every frame) or >= count ({self.count}), not {self.pool}",
+            )
+        ]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,9 +99,19 @@ def choose_frames(n_usable: int, count: int, seed: int, scene_id: str) -> np.nda
     return np.floor(start + step * np.arange(count)).astype(np.int64)
 
 
+def choose_pool(n_usable: int, params: SampleFramesParams, scene_id: str):
+    """(pool, context): the positions among the usable frames that the store keeps, and the
+    rows of the pool that are the context views. With `pool: 0` the pool is every frame and
+    the context the `count` frames of `choose_frames`; otherwise the pool is `pool` frames of
+    `choose_frames` and the context `count` of its rows, chosen the same way."""
+    size = n_usable if params.pool == 0 else min(params.pool, n_usable)
+    pool = choose_frames(n_usable, size, params.seed, scene_id)
+    return pool, choose_frames(size, params.count, params.seed, scene_id)
+
+
 def sample_scene(scene: SceneIndex, params: SampleFramesParams) -> Views:
-    """Decode the chosen frames of `scene` (indexed with `min_frames=params.count`)."""
-    picks = choose_frames(len(scene.frame_ids), params.count, params.seed, scene.scene_id)
+    """Decode the pool of `scene` (indexed with `min_frames=params.count`)."""
+    picks, context = choose_pool(len(scene.frame_ids), params, scene.scene_id)
     crop = CropGeometry.cover(scene.color_size, params.splat_width, params.splat_height)
     vlm_size = (params.vlm_size, params.vlm_size)
     rgb_vlm, rgb, depth = [], [], []
@@ -104,23 +127,22 @@ def sample_scene(scene: SceneIndex, params: SampleFramesParams) -> Views:
         scene_id=scene.scene_id,
         frame_ids=scene.frame_ids[picks],
         c2w=scene.c2w[picks],
-        K=np.repeat(K[None], params.count, axis=0),
+        K=np.repeat(K[None], len(picks), axis=0),
         rgb_vlm=np.stack(rgb_vlm),
         rgb=np.stack(rgb),
         source_size=scene.color_size,
         crop=crop.normalised_box(),
         depth=np.stack(depth).astype(np.float32) if depth else None,
+        context=context,
     )
 
 
 def scene_fingerprint(scene: SceneIndex, params: SampleFramesParams) -> str:
-    """Identity of a scene's inputs and the params: the SHA-256 of the chosen frames' colour
-    (and depth) files, which are all a store is decoded from, with every frame id and pose
-    (they decide the choice) and the intrinsics. Content, not sizes: a frame edited in place
-    to the same size changes it."""
-    picks = scene.frame_ids[
-        choose_frames(len(scene.frame_ids), params.count, params.seed, scene.scene_id)
-    ]
+    """Identity of a scene's inputs and the params: the SHA-256 of the pool's colour (and
+    depth) files, which are all a store is decoded from, with every frame id and pose (they
+    decide the choice) and the intrinsics. Content, not sizes: a frame edited in place to the
+    same size changes it."""
+    picks = scene.frame_ids[choose_pool(len(scene.frame_ids), params, scene.scene_id)[0]]
     files = [scene.color_path(int(i)) for i in picks]
     if scene.has_depth:
         files += [scene.depth_path(int(i)) for i in picks]
@@ -145,7 +167,7 @@ def run(
         open_scene(folder, min_frames=params.count)
         for folder in scene_paths(scenes_root, "", "scene folder", only_scene).values()
     ]
-    written, skipped = [], 0
+    written, skipped, frames = [], 0, 0
     with output_root(out):
         for scene in track(scenes, "sampling frames"):
             if scene.dropped_nonfinite:
@@ -164,6 +186,6 @@ def run(
                 write_views(tmp, views, {"version": STORE_VERSION})
                 stamp_store(tmp, expected)
             written.append(store)
-    frames = len(written) * params.count
+            frames += len(views.frame_ids)
     timer.summary(len(scenes), f"{frames} frames written, {skipped} scenes already done")
     return written

@@ -1,10 +1,12 @@
 """The `train-splat` stage: the feed-forward FreeSplat model with a language head.
 
-Each step draws one scene, its context views (uniform over the sequence from a random start)
-and target views (random, with replacement), builds the Gaussians from the context, renders
-the targets and takes an Adam step on MSE + LPIPS + code MSE + (1 - cosine), with a
-one-cycle cosine schedule and gradient clipping. The draw is a function of (seed, step,
-rank), so a run resumed from a checkpoint repeats an uninterrupted one exactly.
+Each step draws one scene, its context views (uniform over the sequence from a random start,
+wrapping round) and target views (random, with replacement) from the scene's whole frame
+pool (`view_sampler: released`, as the released code) or from its context views only
+(`fixed`), builds the Gaussians from the context, renders the targets and takes an Adam step
+on MSE + LPIPS + code MSE + (1 - cosine), with a one-cycle cosine schedule (Adam's beta1
+fixed at 0.9 unless `cycle_momentum`) and gradient clipping. The draw is a function of
+(seed, step, rank), so a run resumed from a checkpoint repeats an uninterrupted one exactly.
 
 Writes `<out>/model.safetensors` + `config.json`; checkpoints (model, Adam state, schedule)
 every `checkpoint_every` steps under `<checkpoints>/`, the last `keep_checkpoints` kept;
@@ -36,7 +38,14 @@ from pipeline.core.progress import StageTimer, console, track
 from pipeline.core.torch_setup import seed_everything, set_torch_threads
 from pipeline.freesplat.checkpoint import latest_state, load_checkpoint, save_checkpoint
 from pipeline.freesplat.config import FreeSplatConfig
-from pipeline.freesplat.data import Batch, Scene, context_indices, load_scenes, sample_batch
+from pipeline.freesplat.data import (
+    VIEW_SAMPLERS,
+    Batch,
+    Scene,
+    context_indices,
+    load_scenes,
+    sample_batch,
+)
 from pipeline.freesplat.losses import BACKBONE_WEIGHTS, LossWeights, SplatLoss
 from pipeline.freesplat.model import FreeSplat, save_model
 from pipeline.freesplat.render import render
@@ -53,8 +62,10 @@ class TrainSplatParams:
     steps: int = param(300_001, ge=1)  # released max_steps; the tested checkpoint is ~45k
     context_views: int = param(100, ge=1)
     target_views: int = param(100, ge=1)
+    view_sampler: str = param("released", choices=VIEW_SAMPLERS)  # draw from the pool | context
     lr: float = param(1e-4, gt=0)
     pct_start: float = param(0.001, gt=0, le=1)  # one-cycle warm-up fraction
+    cycle_momentum: bool = False  # OneCycleLR cycles Adam's beta1 (0.95-0.85); released: off
     grad_clip: float = param(0.01, gt=0)  # max gradient norm, as released
     lpips_net: str = param("vgg", choices=tuple(BACKBONE_WEIGHTS))  # real weights if in TORCH_HOME
     loss: LossWeights = dataclasses.field(default_factory=LossWeights)
@@ -92,7 +103,7 @@ def run_fingerprint(params: TrainSplatParams, scenes: list[Scene]) -> str:
     values = dataclasses.asdict(params)
     for name in ("checkpoint_every", "keep_checkpoints", "eval_targets", "threads"):
         values.pop(name)
-    data = [(s.scene_id, s.rgb.shape[0], s.codes.shape[-1]) for s in scenes]
+    data = [(s.scene_id, s.rgb.shape[0], s.codes.shape[-1], s.context.tolist()) for s in scenes]
     arrays = [a.numpy() for s in scenes for a in (s.rgb, s.codes)]
     return fingerprint(values, data, code_identity(), arrays)
 
@@ -112,13 +123,16 @@ def step_loss(
 def evaluate(
     model: FreeSplat, loss_fn: SplatLoss, scenes: list[Scene], params: TrainSplatParams
 ) -> dict[str, float]:
-    """Per scene: fixed context views, `eval_targets` rendered views, and depth abs-rel of the
-    context views against the stored depth (where there is some); means over scenes."""
+    """Per scene: `context_views` of the store's context rows (uniform from the first),
+    `eval_targets` rendered views uniform over all its frames from the middle one, and depth
+    abs-rel of the context views against the stored depth (where there is some); means over
+    scenes."""
     model.eval()
     sums: dict[str, list[float]] = {"psnr": [], "cosine": [], "abs_rel": []}
     for scene in scenes:
         frames = scene.rgb.shape[0]
-        ctx = torch.from_numpy(context_indices(frames, params.context_views, 0))
+        rows = scene.context[context_indices(len(scene.context), params.context_views, 0)]
+        ctx = torch.from_numpy(rows)
         gaussians, depth = model(scene.rgb[ctx], scene.K[ctx], scene.c2w[ctx])
         if scene.depth is not None:
             gt = scene.depth[ctx]
@@ -162,6 +176,19 @@ def _summary(history: list[dict[str, float]]) -> dict[str, float]:
     return out
 
 
+def make_optimizer(
+    model: torch.nn.Module, params: TrainSplatParams
+) -> tuple[torch.optim.Adam, torch.optim.lr_scheduler.OneCycleLR]:
+    """Adam at `lr` with a one-cycle cosine schedule over steps + 1 (as released); Adam's beta1
+    cycles only with `cycle_momentum` (torch's default, which the released code turns off)."""
+    optimizer = torch.optim.Adam(model.parameters(), lr=params.lr)
+    scheduler = torch.optim.lr_scheduler.OneCycleLR(
+        optimizer, params.lr, total_steps=params.steps + 1, pct_start=params.pct_start,
+        anneal_strategy="cos", cycle_momentum=params.cycle_momentum,
+    )  # fmt: skip
+    return optimizer, scheduler
+
+
 def run(
     params: TrainSplatParams,
     views_dir: Path,
@@ -186,14 +213,10 @@ def run(
     with process_group(device) as (rank, world, target):
         scenes = [s.to(target) for s in scenes_cpu]
         seed_everything(params.seed)
-        loss_fn = SplatLoss(params.loss, params.lpips_net).to(target)
+        loss_fn = SplatLoss(params.loss, params.lpips_net, cfg.mode).to(target)
         model = FreeSplat(cfg).to(target)
         trained = DistributedDataParallel(model) if world > 1 else model
-        optimizer = torch.optim.Adam(model.parameters(), lr=params.lr)
-        scheduler = torch.optim.lr_scheduler.OneCycleLR(
-            optimizer, params.lr, total_steps=params.steps + 1, pct_start=params.pct_start,
-            anneal_strategy="cos",
-        )  # fmt: skip
+        optimizer, scheduler = make_optimizer(model, params)
         found = latest_state(checkpoints_dir, run_id)
         start = load_checkpoint(*found, model, optimizer, scheduler) if found else 0
         if start:
@@ -201,6 +224,7 @@ def run(
         depth_only = dataclasses.replace(params, eval_targets=0)
         abs_rel_start = evaluate(model, loss_fn, scenes, depth_only)
         history: list[dict[str, float]] = []
+        pools = [(s.rgb.shape[0], s.context) for s in scenes]
 
         def save(done: int) -> Path:
             return save_checkpoint(checkpoints_dir, done, model, optimizer, scheduler, run_id,
@@ -208,8 +232,8 @@ def run(
 
         with _live(live_dir if rank == 0 else None, start) as live:
             for step in track(range(start, params.steps), "training the splat model"):
-                batch = sample_batch([s.rgb.shape[0] for s in scenes], params.context_views,
-                                     params.target_views, params.seed, step, rank)  # fmt: skip
+                batch = sample_batch(pools, params.context_views, params.target_views,
+                                     params.seed, step, rank, params.view_sampler)  # fmt: skip
                 loss, terms = step_loss(trained, loss_fn, scenes[batch.scene], batch)
                 terms = mean_over_ranks({"loss": float(loss.detach()), **terms}, target)
                 if not np.isfinite(terms["loss"]):

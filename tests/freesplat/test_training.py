@@ -65,10 +65,10 @@ def check_resume(tmp_path: Path, monkeypatch) -> None:
 
     draw = train_splat.sample_batch
 
-    def interrupted(*args):
+    def interrupted(*args, **kwargs):
         if args[4] == 3:  # the step argument: die during step 3, after the checkpoint of 2
             raise Interrupt
-        return draw(*args)
+        return draw(*args, **kwargs)
 
     monkeypatch.setattr(train_splat, "sample_batch", interrupted)
     with pytest.raises(Interrupt):

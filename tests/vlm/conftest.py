@@ -56,6 +56,7 @@ def write_views(
         "rgb": rgb,
         "K": K,
         "depth": depth,
+        "context": np.arange(n_frames, dtype=np.int64),
     }
     for name, data in arrays.items():
         chunks = (1, *data.shape[1:]) if data.ndim > 2 else data.shape
