@@ -8,6 +8,7 @@ is the order handed to the LLM unless `spatial_order` rearranges it.
 | sampler | picks | score |
 |---|---|---|
 | entropy | top K by the Shannon entropy of softmax(decode(code)) over D | the entropy (nats) |
+| | (`precision: released`: the released fp16 arithmetic, NaN rows first) | (NaN allowed) |
 | fps | farthest point sampling on the centres | 1 - rank / K in the FPS order |
 | random | uniform without replacement | 1 - rank / K in the draw order |
 | density | drawn in proportion to 1 / mean 10-NN distance, without replacement | the density |
@@ -32,6 +33,7 @@ from pipeline.core.errors import InputError
 from pipeline.core.progress import console
 
 MORTON_BITS = 21  # per axis: 3 x 21 = 63 bits fit one uint64
+PRECISIONS = ("fp32", "released")  # the entropy's arithmetic
 
 Selection = tuple[np.ndarray, np.ndarray]  # ids int64 [K], scores float32 [K]
 Decoder = Callable[[torch.Tensor], torch.Tensor]  # codes [n, C] -> tokens [n, D]
@@ -72,21 +74,60 @@ def entropies(codes: np.ndarray, decode: Decoder, chunk: int) -> np.ndarray:
     return out
 
 
+@torch.inference_mode()
+def released_entropies(codes: np.ndarray, decode: Decoder, chunk: int):
+    """The released entropy, op by op in float16: tokens = decode(code).half(),
+    p = softmax(tokens) (float16 out), H = -sum(p * log(p + 1e-8)) (every op float16; the
+    1e-8 rounds to 0 there, so a probability that underflowed to 0 gives 0 * -inf = NaN).
+    Returns H float16 [N] (a tensor, for `torch.topk`) and whether each row's float16 tokens
+    are finite, bool [N] (a decoded value beyond 65504 is Inf in float16)."""
+    h = torch.empty(len(codes), dtype=torch.float16)
+    finite = np.empty(len(codes), bool)
+    for start in range(0, len(codes), chunk):
+        tokens = decode(torch.tensor(codes[start : start + chunk])).half()
+        p = torch.softmax(tokens, dim=1)
+        rows = slice(start, start + len(tokens))
+        h[rows] = (-torch.sum(p * torch.log(p + 1e-8), dim=1)).cpu()
+        finite[rows] = torch.isfinite(tokens).all(dim=1).cpu().numpy()
+    return h, finite
+
+
 def entropy(
-    codes: np.ndarray, decode: Decoder, n_blocks: int, where: Path | str, chunk: int = 8192
+    codes: np.ndarray,
+    decode: Decoder,
+    n_blocks: int,
+    where: Path | str,
+    chunk: int = 8192,
+    precision: str = "fp32",
 ) -> Selection:
     """The paper's sampler: the K Gaussians whose decoded D-dim tokens have the highest
     softmax entropy. Rows whose decoding has a NaN or Inf are dropped (with a count), as the
-    released code does; it also adds 1e-8 inside the log, which this exact form leaves out."""
-    h = entropies(codes, decode, chunk)
-    finite = np.flatnonzero(np.isfinite(h))
-    if len(finite) < len(h):
+    released code does. `fp32`: the exact entropy (no 1e-8 inside the log), ranked by
+    descending value, ties by id. `released`: `released_entropies`, ranked by `torch.topk`,
+    which puts NaN first, so rows with an underflowed probability are picked first."""
+    if precision == "released":
+        h16, finite = released_entropies(codes, decode, chunk)
+    else:
+        h = entropies(codes, decode, chunk)
+        finite = np.isfinite(h)
+    kept = np.flatnonzero(finite)
+    if len(kept) < len(codes):
         console.print(
-            f"{where}: dropped {len(h) - len(finite)} Gaussians whose decoded code is not finite",
+            f"{where}: dropped {len(codes) - len(kept)} Gaussians whose decoded code is not "
+            "finite" + (" in float16" if precision == "released" else ""),
             highlight=False,
         )
-    k = budget(len(finite), n_blocks, where)
-    top = finite[np.argpartition(-h[finite], k - 1)[:k]] if k < len(finite) else finite
+    k = budget(len(kept), n_blocks, where)
+    if precision == "released":
+        top = torch.topk(h16[torch.from_numpy(kept)], k, largest=True, sorted=True)
+        nan = int(torch.isnan(h16[torch.from_numpy(kept)]).sum())
+        console.print(
+            f"{where}: {nan} of {len(kept)} Gaussians have a NaN float16 entropy "
+            f"({nan / len(kept):.2%}), ranked first",
+            highlight=False,
+        )
+        return kept[top.indices.numpy()], top.values.float().numpy()
+    top = kept[np.argpartition(-h[kept], k - 1)[:k]] if k < len(kept) else kept
     return by_score(top, h[top])
 
 

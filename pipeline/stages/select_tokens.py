@@ -48,6 +48,8 @@ class SelectTokensParams:
     order: str = param("score", choices=ORDERS)  # score (descending, as the paper) | spatial
     seed: int = seed_param()  # fps start, random and density draws; mixed with the scene id
     chunk: int = param(8192, ge=1)  # Gaussians decoded per forward pass (entropy): ~ chunk x D
+    # entropy arithmetic: fp32 (exact) | released (fp16 as released: NaN rows ranked first)
+    entropy_precision: str = param("fp32", choices=samplers.PRECISIONS)
     fps_height: int = param(7, ge=1)  # KD-tree height of fpsample's bucket FPS
     neighbours: int = param(10, ge=1)  # density: mean distance to this many nearest centres
 
@@ -82,7 +84,9 @@ def select_gaussians(
     if sampler == "entropy":
         if decode is None:
             raise ValueError("the entropy sampler needs a decoder")
-        selection = samplers.entropy(data["codes"], decode, params.n_blocks, path, params.chunk)
+        selection = samplers.entropy(
+            data["codes"], decode, params.n_blocks, path, params.chunk, params.entropy_precision
+        )
     elif sampler == "fps":
         selection = samplers.fps(means, params.n_blocks, rng, path, params.fps_height)
     elif sampler == "random":
