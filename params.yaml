@@ -96,6 +96,7 @@ select_tokens:
   order: score  # score (descending, as the paper) | spatial
   seed: 0
   chunk: 8192  # Gaussians decoded per forward pass (entropy)
+  entropy_precision: fp32  # fp32 (exact) | released (fp16 as released: NaN rows ranked first)
   fps_height: 7  # fpsample bucket FPS KD-tree height
   neighbours: 10  # density: mean distance to this many nearest centres
 
@@ -109,10 +110,13 @@ answer:
     scanqa: ["scanqa_{split}.json"]  # real: ScanQA_v1.0_{split}.json
     sqa3d: ["sqa3d_{split}_questions.json", "sqa3d_{split}_annotations.json"]
     msqa: ["msqa_{split}.json"]  # real: msqa_scannet_{split}.json
-  instructions:  # text after the question; the released SplatTalk code uses none: {}
+  # Our protocol (the tables'); the released protocol is instructions: {}, max_new_tokens:
+  # 1024 and postprocess: released (README, "Answer protocols")
+  instructions:  # text after the question
     scanqa: Answer the question using a single word or phrase.
     sqa3d: Answer the question using a single word or phrase.
-  max_new_tokens: 16
+  max_new_tokens: 16  # generation also stops at the end of turn (<|im_end|>)
+  postprocess: none  # none | released (removes every comma)
   batch_size: 8  # questions per generate call
   use_cache: true  # KV cache (the released code runs without it: very slow at 32k tokens)
 

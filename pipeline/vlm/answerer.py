@@ -27,6 +27,9 @@ from pipeline.vlm.prompting import SceneInputs, VisualSources, question_embeddin
 # LLaVA-OneVision's own short-answer instruction (lmms-eval); the released SplatTalk code
 # asks the raw question with no instruction.
 SHORT_ANSWER = "Answer the question using a single word or phrase."
+# What is done to a decoded answer (already stripped, cut at the end of turn): nothing, or
+# the released inference's post-processing, which removes every comma.
+POSTPROCESS = ("none", "released")
 
 
 @dataclasses.dataclass
@@ -44,7 +47,8 @@ class AnswerParams:
     instructions: dict[str, str] = dataclasses.field(
         default_factory=lambda: {"scanqa": SHORT_ANSWER, "sqa3d": SHORT_ANSWER}
     )
-    max_new_tokens: int = param(16, ge=1)
+    max_new_tokens: int = param(16, ge=1)  # the released protocol: 1024
+    postprocess: str = param("none", choices=POSTPROCESS)  # the released protocol: released
     batch_size: int = param(8, ge=1)  # questions per generate call (prompts of one scene)
     use_cache: bool = True  # the released code runs without (very slow at 32k tokens)
 
@@ -84,7 +88,14 @@ class Answerer:
                     use_cache=self.params.use_cache,
                     prefix=prefix,
                 )
+                texts = [finish(t, self.params.postprocess) for t in texts]
                 yield from (record(q, t) for q, t in zip(batch, texts, strict=True))
+
+
+def finish(text: str, postprocess: str) -> str:
+    """A decoded answer after `postprocess`: unchanged, or with every comma removed as the
+    released inference does ("chair, table" -> "chair table")."""
+    return text.replace(",", "") if postprocess == "released" else text
 
 
 def record(question: Question, prediction: str) -> dict[str, Any]:

@@ -13,14 +13,15 @@ import pytest
 from pipeline.artifacts.qa import read_dataset
 from pipeline.core.errors import InputError
 from pipeline.stages import answer
-from pipeline.vlm.answerer import AnswerParams
+from pipeline.vlm.answerer import AnswerParams, finish
 from pipeline.vlm.prompting import SceneInputs
 
 DATASETS = ["scanqa", "sqa3d", "msqa"]
 
 
 def _params(tiny_dir: Path, **overrides) -> AnswerParams:
-    return AnswerParams(model=str(tiny_dir), max_new_tokens=4, batch_size=8, **overrides)
+    values = {"model": str(tiny_dir), "max_new_tokens": 4, "batch_size": 8, **overrides}
+    return AnswerParams(**values)
 
 
 def _run(params, qa_dir: Path, art, out: Path) -> list[Path]:
@@ -97,3 +98,31 @@ def test_a_scene_without_gaussians_is_a_clear_error(
         inputs = dataclasses.replace(art.inputs, gaussians=gaussians)
         answer.run(_params(tiny_dir, datasets=["scanqa"]), qa_dir, inputs, out)
     assert not (out / "scanqa.jsonl").exists()
+
+
+def test_finish_removes_commas_only_in_the_released_protocol():
+    assert finish("chair, table,  lamp", "released") == "chair table  lamp"
+    assert finish("chair, table", "none") == "chair, table"
+
+
+def test_the_released_protocol_is_our_answer_without_commas(
+    tiny_dir: Path, qa_dir: Path, artifacts, tmp_path: Path, monkeypatch
+):
+    """No instruction and `postprocess: released`: each prediction is the unprocessed answer
+    to the same prompt with its commas removed. The tiny model's greedy answers hold no
+    comma, so a comma is put into each of its real outputs after the second character."""
+    from pipeline.vlm.model import VLM
+
+    real = VLM.generate_from_embeddings
+
+    def with_commas(self, *args, **kwargs):
+        return [f"{t[:2]}, {t[2:]}" for t in real(self, *args, **kwargs)]
+
+    monkeypatch.setattr(VLM, "generate_from_embeddings", with_commas)
+    protocol = dict(datasets=["scanqa"], instructions={}, max_new_tokens=6)
+    _run(_params(tiny_dir, **protocol), qa_dir, artifacts, tmp_path / "raw")
+    _run(_params(tiny_dir, **protocol, postprocess="released"), qa_dir, artifacts, tmp_path / "r")
+    raw = [line["prediction"] for line in _lines(tmp_path / "raw" / "scanqa.jsonl")]
+    released = [line["prediction"] for line in _lines(tmp_path / "r" / "scanqa.jsonl")]
+    assert all(p.count(",") == 1 for p in raw), raw
+    assert released == [p.replace(",", "") for p in raw]
