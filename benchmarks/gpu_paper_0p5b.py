@@ -30,9 +30,7 @@ from pathlib import Path
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
-
-from profile_sections import without_pending  # noqa: E402  (the issue-15 keys, until merged)
+sys.path.insert(0, str(ROOT))
 
 from pipeline.stages import synth  # noqa: E402
 from pipeline.stages.make_tiny_vlm import corpus_texts  # noqa: E402
@@ -67,7 +65,7 @@ def params_for(args: argparse.Namespace) -> dict:
         params["train_splat"]["model"] = demo["train_splat"]["model"] | model
         params["sample_frames"]["count"] = 4
         params["answer"]["max_new_tokens"] = 4
-    return without_pending(params)[0]
+    return params
 
 
 def prepare(work: Path, args: argparse.Namespace) -> None:

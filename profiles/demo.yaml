@@ -36,7 +36,8 @@ synth:  # procedural rooms for the demo and CI, written to data/synth/{scenes,qa
   jpeg_quality: 95
 
 sample_frames:
-  count: 16  # paper: 100 context views
+  count: 16  # context views (export-gaussians' model input); paper: 100
+  pool: 0  # frames kept, uniform: 0 = every usable frame (train-splat draws from them)
   seed: 0
   vlm_size: 384  # LLaVA-OneVision SigLIP input, 384 x 384
   splat_height: 32  # paper: 32 x 32
@@ -93,7 +94,7 @@ score:  # splattalk score and the evaluate stage (README "Scoring")
   judge_dtype: auto
   judge_max_new_tokens: 16
 
-export_gaussians:  # the model always takes all of a scene's views as context (paper: 100)
+export_gaussians:  # the model takes the views store's context views (paper: 100)
   preview_views: 3  # rows of reports/previews/<scene>.png, uniform over the frames
   preview_scale: 4  # each 32x32 panel upscaled to 128x128 (nearest neighbour)
   threads: 1  # torch intra-op threads (0 = torch default); paper/GPU: 0
@@ -105,6 +106,7 @@ select_tokens:
   order: score  # score (descending, as the paper) | spatial
   seed: 0
   chunk: 8192  # Gaussians decoded per forward pass (entropy)
+  entropy_precision: fp32  # fp32 (exact) | released (fp16 as released: NaN rows ranked first)
   fps_height: 7  # fpsample bucket FPS KD-tree height
   neighbours: 10  # density: mean distance to this many nearest centres
 
@@ -119,10 +121,13 @@ answer:
     sqa3d: ["v1_balanced_questions_{split}_scannetv2.json",
             "v1_balanced_sqa_annotations_{split}_scannetv2.json"]
     msqa: ["msqa_scannet_{split}.json"]
-  instructions:  # text after the question; the released SplatTalk code uses none: {}
+  # Our protocol (the tables'); the released protocol is instructions: {}, max_new_tokens:
+  # 1024 and postprocess: released (README, "Answer protocols")
+  instructions:  # text after the question
     scanqa: Answer the question using a single word or phrase.
     sqa3d: Answer the question using a single word or phrase.
-  max_new_tokens: 16
+  max_new_tokens: 16  # generation also stops at the end of turn (<|im_end|>)
+  postprocess: none  # none | released (removes every comma)
   batch_size: 8  # questions per generate call
   use_cache: true  # KV cache (the released code runs without it: very slow at 32k tokens)
 
@@ -145,8 +150,10 @@ train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values besi
   steps: 120  # paper: 300001 (the tested SplatTalk checkpoint is ~45k steps)
   context_views: 4  # paper: 100
   target_views: 2  # paper: 100
+  view_sampler: released  # from the whole pool per step (as released) | fixed: context only
   lr: 1.0e-3  # paper: 1e-4 (a few dozen steps need a faster schedule)
   pct_start: 0.05  # paper: 0.001
+  cycle_momentum: false  # Adam's beta1 stays 0.9, as released (torch's OneCycleLR default: true)
   grad_clip: 1.0  # paper: 0.01
   lpips_net: alex  # paper: vgg; random backbone unless the weights are in TORCH_HOME
   loss:
@@ -171,6 +178,10 @@ train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values besi
   eval_targets: 4
   threads: 1  # torch intra-op threads (0 = torch default); paper widths: 0
   seed: 0
+
+import_checkpoint:  # splattalk import-checkpoint (docs/released.md): what a released checkpoint lacks
+  num_views: 16  # the released cost-volume window
+  depth_multiplier: 1.0  # the released backbone's own block counts
 
 ablate:  # splattalk ablate: DVC experiments for the paper's Tables 3 and 4 (reports/ablations.md)
   samplers: [entropy, fps, random, density, frames]

@@ -16,6 +16,7 @@ synth:
 
 sample_frames:
   count: 100  # the paper's 100 context views
+  pool: 0  # every usable frame, as released (train-splat draws from them; README "Frame pool")
   seed: 0
   vlm_size: 384
   splat_height: 32
@@ -74,7 +75,7 @@ select_tokens:
   chunk: 65536
   fps_height: 7
   neighbours: 10
-  entropy_precision: released  # from the released-parity branch (issue-15b)
+  entropy_precision: released  # fp16 as released: NaN-entropy rows ranked first
 
 answer:
   model: data/models/llava-onevision-qwen2-0.5b-ov-hf
@@ -87,7 +88,7 @@ answer:
     sqa3d: ["v1_balanced_questions_test_scannetv2.json",
             "v1_balanced_sqa_annotations_test_scannetv2.json"]
     msqa: ["msqa_scannet_test.json"]
-  instructions: {}  # the released answer protocol (issue-15b): no instruction,
+  instructions: {}  # the released answer protocol: no instruction,
   max_new_tokens: 1024  # up to 1,024 new tokens,
   postprocess: released  # and commas removed from the answer
   batch_size: 8
@@ -116,15 +117,15 @@ train_splat:
   pct_start: 0.001
   grad_clip: 0.01
   lpips_net: vgg  # needs the VGG weights in TORCH_HOME
-  view_sampler: released  # per-step draw from the whole frame pool (issue-15b)
-  cycle_momentum: false  # the released one-cycle schedule (issue-15b)
+  view_sampler: released  # per-step draw from the whole frame pool
+  cycle_momentum: false  # the released one-cycle schedule
   loss:
     rgb: 1.0
     lpips: 0.05
     code_mse: 1.0
     code_cosine: 1.0
   model:
-    mode: released  # the released architecture and forward (issue-15a)
+    mode: released  # the released architecture and forward
     backbone: tf_efficientnetv2_s.in21k_ft_in1k
     pretrained: true
     latent_dim: 64
@@ -141,6 +142,10 @@ train_splat:
   eval_targets: 4
   threads: 0
   seed: 0
+
+import_checkpoint:  # splattalk import-checkpoint (README "Using the released checkpoints")
+  num_views: 16
+  depth_multiplier: 1.0
 
 ablate:
   samplers: [entropy, fps, random, density, frames]

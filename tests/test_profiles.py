@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from profile_sections import PENDING, load_sections
+from profile_sections import load_sections
 from typer.testing import CliRunner
 
 from pipeline.artifacts.user_data import MODEL_KEYS, ROOTS
@@ -25,8 +25,7 @@ def test_params_yaml_is_the_demo_profile_byte_for_byte():
 
 @pytest.mark.parametrize("name", ["demo", "paper", "paper-0.5b"])
 def test_every_profile_is_a_complete_valid_params_file(name: str):
-    loaded, pending = load_sections(PROFILES / f"{name}.yaml")
-    assert pending <= {".".join(p) for p in PENDING}
+    loaded = load_sections(PROFILES / f"{name}.yaml")
     roots = loaded["DataRoots"]
     if name == "demo":
         assert loaded["synth"].enabled and loaded["make_tiny_vlm"].enabled
@@ -47,9 +46,10 @@ def test_every_profile_is_a_complete_valid_params_file(name: str):
     assert set(yaml.safe_load((PROFILES / "demo.yaml").read_text())) == set(data)
 
 
-def test_the_paper_profiles_name_the_issue_15_parameters():
+def test_the_paper_profiles_use_the_released_modes_and_protocol():
     paper = yaml.safe_load((PROFILES / "paper.yaml").read_text())
     assert paper["train_splat"]["model"]["mode"] == "released"
+    assert paper["train_splat"]["cycle_momentum"] is False
     assert paper["train_splat"]["view_sampler"] == "released"
     assert paper["select_tokens"]["entropy_precision"] == "released"
     assert paper["answer"]["postprocess"] == "released"

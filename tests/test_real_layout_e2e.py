@@ -18,7 +18,6 @@ from pathlib import Path
 
 import pytest
 import yaml
-from profile_sections import without_pending
 from test_pipeline_e2e import clone, run, sh, stages_ran  # noqa: F401 (clone is a fixture)
 
 from pipeline.stages import make_tiny_vlm, synth
@@ -54,7 +53,7 @@ def tiny_paper(profiles: Path) -> dict:
     profile["extract_tokens"] |= {"model": MODEL, "batch_size": 16}
     profile["answer"] |= {"model": MODEL, "max_new_tokens": 4}  # the released 1,024: slow on CPU
     profile["score"] |= {"judge": MODEL, "judge_max_new_tokens": 4}
-    return without_pending(profile)[0]
+    return profile
 
 
 @pytest.fixture(scope="module")

@@ -215,7 +215,11 @@ def run(
         seed_everything(params.seed)
         loss_fn = SplatLoss(params.loss, params.lpips_net, cfg.mode).to(target)
         model = build_model(cfg).to(target)
-        trained = DistributedDataParallel(model) if world > 1 else model
+        # The released decoder builds heads its forward never runs (kept for strict loading)
+        unused = cfg.mode == "released"
+        trained = (
+            DistributedDataParallel(model, find_unused_parameters=unused) if world > 1 else model
+        )
         optimizer, scheduler = make_optimizer(model, params)
         found = latest_state(checkpoints_dir, run_id)
         start = load_checkpoint(*found, model, optimizer, scheduler) if found else 0
