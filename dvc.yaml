@@ -76,14 +76,16 @@ stages:
     outs:
       - data/tokens
 
-  train-ae:
+  train-ae:  # released.autoencoder_pth set: adopts that checkpoint, trains nothing
     cmd: >-
       splattalk train-ae --tokens data/tokens --split ${splits_root}/scannetv2_train.txt
       --out data/ae --live reports/train_ae
     deps:
       - data/tokens
       - ${splits_root}/scannetv2_train.txt
+      - ${released.autoencoder_pth}  # released/none (a tracked placeholder) = train
       - pipeline/stages/train_ae.py
+      - pipeline/artifacts/released.py
       - pipeline/artifacts/scannet.py
       - pipeline/artifacts/tokens.py
       - pipeline/artifacts/zarr_groups.py
@@ -92,6 +94,7 @@ stages:
     params:
       - train_ae
       - scenes.missing
+      - released.autoencoder_pth
     outs:
       - data/ae/model.safetensors
       - data/ae/config.json
@@ -122,7 +125,7 @@ stages:
       - data/targets:
           persist: true
 
-  train-splat:
+  train-splat:  # released.splattalk_ckpt set: adopts that checkpoint, trains nothing
     cmd: >-
       splattalk train-splat --views data/views --targets data/targets --out data/splat
       --checkpoints data/splat_checkpoints --metrics reports/train_splat/metrics.json
@@ -130,7 +133,9 @@ stages:
     deps:
       - data/views
       - data/targets
+      - ${released.splattalk_ckpt}  # released/none (a tracked placeholder) = train
       - pipeline/stages/train_splat.py
+      - pipeline/artifacts/released.py
       - pipeline/artifacts/gaussians.py
       - pipeline/artifacts/tables.py
       - pipeline/artifacts/views.py
@@ -140,6 +145,8 @@ stages:
       - splatcore
     params:
       - train_splat
+      - released
+      - import_checkpoint
     outs:
       - data/splat
     metrics:

@@ -202,16 +202,18 @@ def train_ae_command(
     device: DeviceOption = "auto",
     seed: SeedOption = None,
 ) -> None:
-    """One autoencoder over the training scenes' tokens: D -> C on the unit sphere -> D."""
+    """One autoencoder over the training scenes' tokens: D -> C on the unit sphere -> D (or
+    the released one, when `released.autoencoder_pth` names it)."""
+    from pipeline.artifacts.released import ReleasedParams
     from pipeline.artifacts.user_data import SceneSelection
     from pipeline.core.params import load_section
     from pipeline.stages import train_ae
 
     params = load_section(train_ae.TrainAEParams, "train_ae", params_file, {"seed": seed})
     skip = load_section(SceneSelection, "scenes", params_file).missing == "skip"
-    train_ae.run(
-        params, tokens, out, split_file=split, live_dir=live, device=device, skip_missing=skip
-    )
+    released = load_section(ReleasedParams, "released", params_file).autoencoder
+    train_ae.run(params, tokens, out, split_file=split, live_dir=live, device=device,
+                 skip_missing=skip, released=released)  # fmt: skip
 
 
 @stage_command("encode-targets")
@@ -261,13 +263,19 @@ def train_splat_command(
     device: DeviceOption = "auto",
     seed: SeedOption = None,
 ) -> None:
-    """Train the feed-forward splat model with a language head; resumable; DDP under torchrun."""
+    """Train the feed-forward splat model with a language head; resumable; DDP under torchrun
+    (or adopt the released one, when `released.splattalk_ckpt` names it)."""
+    from pipeline.artifacts.released import ImportCheckpointParams, ReleasedParams
     from pipeline.core.params import load_section
     from pipeline.stages import train_splat
 
     params = load_section(train_splat.TrainSplatParams, "train_splat", params_file, {"seed": seed})
+    path = load_section(ReleasedParams, "released", params_file).splattalk
+    shapes = load_section(ImportCheckpointParams, "import_checkpoint", params_file)
+    released = None if path is None else (path, shapes)
     try:
-        train_splat.run(params, views, targets, out, checkpoints, metrics, live, device=device)
+        train_splat.run(params, views, targets, out, checkpoints, metrics, live, device=device,
+                        released=released)  # fmt: skip
     except train_splat.NonFiniteLoss as err:
         typer.echo(str(err), err=True)
         raise typer.Exit(1) from err

@@ -179,7 +179,11 @@ train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values besi
   threads: 1  # torch intra-op threads (0 = torch default); paper widths: 0
   seed: 0
 
-import_checkpoint:  # splattalk import-checkpoint (docs/released.md): what a released checkpoint lacks
+released:  # the authors' trained models in place of training (README "Using the released checkpoints")
+  splattalk_ckpt: released/none  # the 3D model's Lightning .ckpt; released/none = train from scratch
+  autoencoder_pth: released/none  # best_ckpt.pth; released/none = train-ae trains from scratch
+
+import_checkpoint:  # import-checkpoint and train-splat with released.splattalk_ckpt: what the .ckpt lacks
   num_views: 16  # the released cost-volume window
   depth_multiplier: 1.0  # the released backbone's own block counts
 

@@ -144,7 +144,11 @@ train_splat:
   threads: 0
   seed: 0
 
-import_checkpoint:  # splattalk import-checkpoint (README "Using the released checkpoints")
+released:  # the authors' trained models in place of training (README "Using the released checkpoints")
+  splattalk_ckpt: released/none  # the 3D model's Lightning .ckpt; released/none = train from scratch
+  autoencoder_pth: released/none  # best_ckpt.pth; released/none = train-ae trains from scratch
+
+import_checkpoint:  # import-checkpoint and train-splat with released.splattalk_ckpt: what the .ckpt lacks
   num_views: 16
   depth_multiplier: 1.0
 

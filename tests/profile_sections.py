@@ -7,6 +7,7 @@ from typing import Any
 
 import yaml
 
+from pipeline.artifacts.released import ImportCheckpointParams, ReleasedParams
 from pipeline.artifacts.selected import SamplerParam
 from pipeline.artifacts.user_data import DataRoots, SceneSelection
 from pipeline.core.params import field_specs, from_mapping
@@ -15,7 +16,6 @@ from pipeline.stages.ablate import AblateParams
 from pipeline.stages.encode_targets import EncodeTargetsParams
 from pipeline.stages.export_gaussians import ExportGaussiansParams
 from pipeline.stages.extract_tokens import ExtractTokensParams
-from pipeline.stages.import_checkpoint import ImportCheckpointParams
 from pipeline.stages.sample_frames import SampleFramesParams
 from pipeline.stages.select_tokens import SelectTokensParams
 from pipeline.stages.train_ae import TrainAEParams
@@ -39,6 +39,7 @@ SECTIONS: dict[str, type] = {
     "answer": AnswerParams,
     "lora": LoraParams,
     "train_splat": TrainSplatParams,
+    "released": ReleasedParams,
     "import_checkpoint": ImportCheckpointParams,
     "ablate": AblateParams,
 }

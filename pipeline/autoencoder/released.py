@@ -16,7 +16,7 @@ from torch import Tensor
 
 from pipeline.autoencoder.model import Autoencoder, AutoencoderConfig
 from pipeline.core.errors import InputError
-from pipeline.core.weights import check_state_keys
+from pipeline.core.weights import check_state_keys, load_torch_pickle
 
 PREFIX = "module."
 
@@ -53,3 +53,12 @@ def convert_autoencoder(path: Path, checkpoint: Any) -> tuple[AutoencoderConfig,
     )
     check_state_keys(path, state, Autoencoder(config).state_dict())
     return config, state
+
+
+def load_released_autoencoder(path: Path) -> Autoencoder:
+    """The released `best_ckpt.pth` at `path` (read weights-only) as our autoencoder, loaded
+    strictly, in eval mode."""
+    config, state = convert_autoencoder(path, load_torch_pickle(path))
+    model = Autoencoder(config)
+    model.load_state_dict(state, strict=True)
+    return model.eval()

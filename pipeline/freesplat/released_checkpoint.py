@@ -17,8 +17,9 @@ import torch
 from torch import Tensor
 
 from pipeline.core.errors import InputError
-from pipeline.core.weights import check_state_keys
+from pipeline.core.weights import check_state_keys, load_torch_pickle
 from pipeline.freesplat.config import FreeSplatConfig
+from pipeline.freesplat.model import SplatModel, build_model
 from pipeline.freesplat.released import ReleasedFreeSplat
 
 PREFIX = "encoder."
@@ -99,3 +100,12 @@ def convert_splattalk(
     unexpected = {f"(not {PREFIX}*) {k}": torch.empty(0) for k in foreign}
     check_state_keys(path, {**state, **unexpected}, expected)
     return cfg, state
+
+
+def load_released_splat(path: Path, **overrides: Any) -> SplatModel:
+    """The released Lightning checkpoint at `path` (read weights-only) as our `mode: released`
+    model, loaded strictly, in eval mode; `overrides` as for `convert_splattalk`."""
+    cfg, state = convert_splattalk(path, load_torch_pickle(path), **overrides)
+    model = build_model(cfg)
+    model.load_state_dict(state, strict=True)
+    return model.eval()

@@ -7,6 +7,8 @@ extra allowed globals (`core.weights.load_torch_pickle`), converted with a stric
 key mapping, loaded into our modules with `strict=True`, then written as the folders
 `train-splat` (`mode: released`) and `train-ae` write: `model.safetensors` + `config.json`
 each. Nothing is written unless both convert; each folder appears whole or not at all.
+The DAG's train stages convert through the same loaders when the `released` params name
+the files.
 """
 
 from __future__ import annotations
@@ -14,22 +16,16 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from pipeline.autoencoder.model import Autoencoder, save_autoencoder
-from pipeline.autoencoder.released import convert_autoencoder
+from pipeline.artifacts.released import ImportCheckpointParams
+from pipeline.autoencoder.model import save_autoencoder
+from pipeline.autoencoder.released import load_released_autoencoder
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
-from pipeline.core.params import check, param
-from pipeline.core.weights import load_torch_pickle
-from pipeline.freesplat.model import build_model, save_model
-from pipeline.freesplat.released_checkpoint import convert_splattalk
+from pipeline.core.params import check
+from pipeline.freesplat.model import save_model
+from pipeline.freesplat.released_checkpoint import load_released_splat
 
-
-@dataclasses.dataclass
-class ImportCheckpointParams:
-    """The `import_checkpoint` section of params.yaml: what the checkpoint does not hold."""
-
-    num_views: int = param(16, ge=2)  # the released cost-volume window (scannet/fvt)
-    depth_multiplier: float = param(1.0, gt=0)  # backbone block scale; the tests' small: 0.06
+__all__ = ["ImportCheckpointParams", "run"]
 
 
 def run(
@@ -42,20 +38,15 @@ def run(
     """Convert both checkpoints and write `out_splat` and `out_ae`."""
     check(params, "import_checkpoint params")
     splattalk, autoencoder = Path(splattalk), Path(autoencoder)
-    overrides = dataclasses.asdict(params)
-    cfg, state = convert_splattalk(splattalk, load_torch_pickle(splattalk), **overrides)
-    ae_config, ae_state = convert_autoencoder(autoencoder, load_torch_pickle(autoencoder))
-    if ae_config.code_dim != cfg.code_dim:
+    model = load_released_splat(splattalk, **dataclasses.asdict(params))
+    ae = load_released_autoencoder(autoencoder)
+    if ae.config.code_dim != model.cfg.code_dim:
         raise InputError(
             autoencoder,
-            f"codes are {ae_config.code_dim}-d, the 3D model's are {cfg.code_dim}-d",
+            f"codes are {ae.config.code_dim}-d, the 3D model's are {model.cfg.code_dim}-d",
         )
-    model = build_model(cfg)
-    model.load_state_dict(state, strict=True)
-    ae = Autoencoder(ae_config)
-    ae.load_state_dict(ae_state, strict=True)
     with atomic_path(Path(out_splat)) as tmp:
-        save_model(model.eval(), tmp)
+        save_model(model, tmp)
     with atomic_path(Path(out_ae)) as tmp:
         tmp.mkdir()
-        save_autoencoder(ae.eval(), tmp)
+        save_autoencoder(ae, tmp)

@@ -6,7 +6,9 @@ list; with a single scene, held-out frames of it stand in (metrics.json says so)
 Writes `model.safetensors` + `config.json` and `metrics.json` (held-out cosine and
 relative MSE, a `dvc metrics` file); the loss curve goes through dvclive. Under
 `torchrun` (WORLD_SIZE > 1) it trains with DDP, each rank reading its own share of the
-frames; only rank 0 writes.
+frames; only rank 0 writes. With `released` (the `released.autoencoder_pth` params) it
+trains nothing: the released `best_ckpt.pth` is converted (as `import-checkpoint` does),
+scored on the same held-out tokens and written in the same files.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from pipeline.autoencoder.model import (
     reconstruction_loss,
     save_autoencoder,
 )
+from pipeline.autoencoder.released import load_released_autoencoder
 from pipeline.core.atomic import atomic_path
 from pipeline.core.distributed import process_group, sum_over_ranks
 from pipeline.core.errors import InputError
@@ -172,6 +175,53 @@ def _live(live_dir: Path | None):
     return Live(str(live_dir), save_dvc_exp=False, dvcyaml=None, report=None)
 
 
+def adopt_released(
+    path: Path,
+    stores: list[TokenStore],
+    split: Split,
+    params: TrainAEParams,
+    out: Path,
+    live_dir: Path | None,
+    device: str,
+) -> dict[str, object]:
+    """The released autoencoder at `path` in place of a trained one: scored on the held-out
+    tokens as training scores its best epoch; metrics (one dvclive step) and model written
+    like a trained one's."""
+    model = load_released_autoencoder(path)
+    if model.config.in_dim != stores[0].dim:
+        raise InputError(path, f"takes {model.config.in_dim}-d tokens, the token stores hold "
+                               f"{stores[0].dim}-d ones (set extract_tokens.model)")  # fmt: skip
+    with process_group(device) as (rank, world, target):
+        loader = TokenLoader(
+            stores, split.heldout, params.eval_batch_size, shuffle=False, equal_shards=False,
+            seed=params.seed, rank=rank, world_size=world, buffer_frames=params.buffer_frames,
+            workers=params.read_workers,
+        )  # fmt: skip
+        scores = evaluate(model.to(target), loader, target)
+        metrics = {
+            "heldout_cosine": round(scores["cosine"], 6),
+            "heldout_relative_mse": round(scores["relative_mse"], 6),
+            "heldout_loss": round(scores["loss"], 6),
+            "epochs": 0,
+            "released": str(path),
+            "heldout_by": split.heldout_by,
+            "heldout_scenes": split.heldout_scenes,
+            "heldout_tokens": count_tokens(stores, split.heldout),
+        }
+        if rank == 0:
+            with _live(live_dir) as live:
+                if live is not None:
+                    for name, value in scores.items():
+                        live.log_metric(f"heldout/{name}", value)
+                    live.next_step()
+            save_autoencoder(model, out)
+            with atomic_path(out / METRICS) as tmp:
+                tmp.write_text(json.dumps(metrics, indent=2) + "\n")
+    console.print(f"train-ae: adopted {path} (held-out cosine {scores['cosine']:.4f}), "
+                  "nothing trained", highlight=False)  # fmt: skip
+    return metrics
+
+
 def run(
     params: TrainAEParams,
     tokens_dir: Path,
@@ -180,9 +230,11 @@ def run(
     live_dir: Path | None = None,
     device: str = "auto",
     skip_missing: bool = False,
+    released: Path | None = None,
 ) -> dict[str, object]:
     """Train on the stores under `tokens_dir` (only those in `split_file`, when given; with
-    `skip_missing`, the listed scenes without a store are left out and counted).
+    `skip_missing`, the listed scenes without a store are left out and counted); with
+    `released`, adopt that checkpoint instead (`adopt_released`).
 
     Writes `<out>/model.safetensors`, `<out>/config.json` and `<out>/metrics.json`; returns
     the metrics.
@@ -199,6 +251,8 @@ def run(
         scene_ids = present or scene_ids  # none present: the reader's error names them
     stores = open_token_stores(Path(tokens_dir), scene_ids, where=split_file)
     split = split_tokens(stores, params)
+    if released is not None:
+        return adopt_released(Path(released), stores, split, params, Path(out), live_dir, device)
     config = AutoencoderConfig(
         in_dim=stores[0].dim,
         encoder_dims=tuple(params.encoder_dims),

@@ -12,12 +12,15 @@ Writes `<out>/model.safetensors` + `config.json`; checkpoints (model, Adam state
 every `checkpoint_every` steps under `<checkpoints>/`, the last `keep_checkpoints` kept;
 metrics (training loss, PSNR and cosine at start and end, held-in evaluation with depth
 abs-rel where the views have depth) as JSON; per-step curves through dvclive. Under torchrun
-(WORLD_SIZE > 1) it trains with DDP, each rank drawing its own scene; rank 0 writes.
+(WORLD_SIZE > 1) it trains with DDP, each rank drawing its own scene; rank 0 writes. With
+`released` (the `released.splattalk_ckpt` params) it trains nothing: the released checkpoint
+is converted (as `import-checkpoint` does), scored as at the end of training and written.
 """
 
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import json
 from pathlib import Path
@@ -29,6 +32,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 import splatcore
 from pipeline import freesplat
+from pipeline.artifacts.released import ImportCheckpointParams
 from pipeline.core.atomic import atomic_path
 from pipeline.core.distributed import mean_over_ranks, process_group
 from pipeline.core.errors import InputError
@@ -48,6 +52,7 @@ from pipeline.freesplat.data import (
 )
 from pipeline.freesplat.losses import BACKBONE_WEIGHTS, LossWeights, SplatLoss
 from pipeline.freesplat.model import SplatModel, build_model, save_model
+from pipeline.freesplat.released_checkpoint import load_released_splat
 from pipeline.freesplat.render import render
 
 
@@ -189,6 +194,51 @@ def make_optimizer(
     return optimizer, scheduler
 
 
+def adopt_released(
+    path: Path,
+    shapes: ImportCheckpointParams,
+    scenes_cpu: list[Scene],
+    params: TrainSplatParams,
+    out: Path,
+    metrics_path: Path | None,
+    live_dir: Path | None,
+    device: str,
+) -> dict[str, Any]:
+    """The released 3D model at `path` in place of a trained one: scored as the end of training
+    scores (one dvclive step), written as train-splat writes; `steps` and `model` unused."""
+    model = load_released_splat(path, **dataclasses.asdict(shapes))
+    code_dim = scenes_cpu[0].codes.shape[-1]
+    if model.cfg.code_dim != code_dim:
+        raise InputError(path, f"its codes are {model.cfg.code_dim}-d, the targets' {code_dim}-d "
+                               "(released.autoencoder_pth must be its autoencoder)")  # fmt: skip
+    state = copy.deepcopy(model.state_dict())  # the released backbone's BatchNorm updates its stats
+    with process_group(device) as (rank, world, target):
+        loss_fn = SplatLoss(params.loss, params.lpips_net, model.cfg.mode).to(target)
+        final = evaluate(model.to(target), loss_fn, [s.to(target) for s in scenes_cpu], params)
+        metrics: dict[str, Any] = {
+            "steps": 0,
+            "released": str(path),
+            **{f"eval_{k}": v for k, v in final.items()},
+            "lpips_backbone": "real" if loss_fn.lpips_real else "random (pnet_rand)",
+            "world_size": world,
+        }
+        if rank == 0:
+            with _live(live_dir, 0) as live:
+                if live is not None:
+                    for name, value in final.items():
+                        live.log_metric(f"eval/{name}", value)
+                    live.next_step()
+            model.load_state_dict(state)
+            with atomic_path(out) as tmp:
+                save_model(model.eval(), tmp)
+            if metrics_path is not None:
+                with atomic_path(Path(metrics_path)) as tmp:
+                    tmp.write_text(json.dumps(metrics, indent=2) + "\n")
+    console.print(f"train-splat: adopted {path} (eval PSNR {final.get('psnr')}, cosine "
+                  f"{final.get('cosine')}), nothing trained", highlight=False)  # fmt: skip
+    return metrics
+
+
 def run(
     params: TrainSplatParams,
     views_dir: Path,
@@ -198,14 +248,19 @@ def run(
     metrics_path: Path | None = None,
     live_dir: Path | None = None,
     device: str = "auto",
+    released: tuple[Path, ImportCheckpointParams] | None = None,
 ) -> dict[str, Any]:
-    """Train on every scene under `views_dir` that has targets; returns the metrics."""
+    """Train on every scene under `views_dir` that has targets, or adopt `released` (the
+    checkpoint and its import params; `adopt_released`); returns the metrics."""
     check(params, "train_splat params")
     set_torch_threads(params.threads)
     scenes_cpu = load_scenes(Path(views_dir), Path(targets_dir))
     code_dims = {s.codes.shape[-1] for s in scenes_cpu}
     if len(code_dims) != 1:
         raise InputError(targets_dir, f"targets disagree on the code size: {sorted(code_dims)}")
+    if released is not None:
+        return adopt_released(*released, scenes_cpu, params, Path(out), metrics_path, live_dir,
+                              device)  # fmt: skip
     cfg = dataclasses.replace(params.model, code_dim=code_dims.pop())
     run_id = run_fingerprint(params, scenes_cpu)
     checkpoints_dir = Path(checkpoints_dir)
