@@ -4,6 +4,7 @@ every tensor of a released state_dict regenerated from its full key name and sha
 from __future__ import annotations
 
 import hashlib
+import itertools
 import re
 from pathlib import Path
 
@@ -81,15 +82,17 @@ def rule_state(shapes: dict[str, tuple[int, ...]]) -> dict[str, torch.Tensor]:
     return {key: rule_tensor(key, shape) for key, shape in shapes.items()}
 
 
-def small_encoder_keys(num_views: int) -> dict[str, tuple[int, ...]]:
+def small_encoder_keys(num_views: int, code_dim: int = 256) -> dict[str, tuple[int, ...]]:
     """The released key list of the fixtures' small encoder (487 keys): the converted
     model's keys under `encoder.`, plus the keys the conversion drops, with the shapes of
-    `encoder_released_keys.tsv` (the candidate-dependent ramp at 16 planes)."""
+    `encoder_released_keys.tsv` (the candidate-dependent ramp at 16 planes); `code_dim` is
+    the width of the head's feature slot (released: 256)."""
     from pipeline.freesplat.config import FreeSplatConfig
     from pipeline.freesplat.released import ReleasedFreeSplat
 
     cfg = FreeSplatConfig(mode="released", pretrained=False, depth_multiplier=0.06,
-                          num_views=num_views, num_planes=16, depth_candidates=16)  # fmt: skip
+                          num_views=num_views, num_planes=16, depth_candidates=16,
+                          code_dim=code_dim)  # fmt: skip
     shapes = {
         f"encoder.{k}": tuple(v.shape) for k, v in ReleasedFreeSplat(cfg).state_dict().items()
     }
@@ -103,6 +106,28 @@ def small_encoder_keys(num_views: int) -> dict[str, tuple[int, ...]]:
         "encoder.cost_volume.backprojector.pix_coords_13N"
     ]
     shapes["encoder.cost_volume.projector.eps"] = full["encoder.cost_volume.projector.eps"]
+    return shapes
+
+
+def autoencoder_keys(
+    in_dim: int, encoder_dims: list[int], decoder_dims: list[int]
+) -> dict[str, tuple[int, ...]]:
+    """The key list of a released autoencoder saved through `nn.DataParallel`: encoder
+    Linear layers at `module.encoder.{0,3,6,..}` with BatchNorm after each but the last,
+    decoder Linear layers at `module.decoder.{0,2,4,..}`, the last back to `in_dim`."""
+    shapes: dict[str, tuple[int, ...]] = {}
+    widths = [in_dim, *encoder_dims]
+    for n, (inp, out) in enumerate(itertools.pairwise(widths)):
+        shapes |= {f"module.encoder.{3 * n}.weight": (out, inp),
+                   f"module.encoder.{3 * n}.bias": (out,)}  # fmt: skip
+        if n < len(encoder_dims) - 1:
+            for k in ("weight", "bias", "running_mean", "running_var"):
+                shapes[f"module.encoder.{3 * n + 1}.{k}"] = (out,)
+            shapes[f"module.encoder.{3 * n + 1}.num_batches_tracked"] = ()
+    widths = [encoder_dims[-1], *decoder_dims, in_dim]
+    for n, (inp, out) in enumerate(itertools.pairwise(widths)):
+        shapes |= {f"module.decoder.{2 * n}.weight": (out, inp),
+                   f"module.decoder.{2 * n}.bias": (out,)}  # fmt: skip
     return shapes
 
 

@@ -10,14 +10,22 @@ from pathlib import Path
 
 import pytest
 import torch
-from released_weights import FIXTURES, lightning_checkpoint, released_keys, rule_state
+from released_weights import (
+    FIXTURES,
+    autoencoder_keys,
+    lightning_checkpoint,
+    released_keys,
+    rule_state,
+)
 from safetensors.torch import load_file
 from typer.testing import CliRunner
 
+from pipeline.artifacts.released import NO_CHECKPOINT, ReleasedParams
 from pipeline.autoencoder.model import load_autoencoder
 from pipeline.autoencoder.released import convert_autoencoder
 from pipeline.cli import app
 from pipeline.core.errors import InputError
+from pipeline.core.params import from_mapping
 from pipeline.core.weights import load_torch_pickle
 from pipeline.freesplat.released_checkpoint import DROPPED, convert_splattalk
 from pipeline.stages import import_checkpoint
@@ -74,23 +82,7 @@ def test_full_size_autoencoder_keys_map_one_to_one(tmp_path: Path):
 def test_released_autoencoder_outputs(tmp_path: Path):
     """The small released autoencoder, imported, loaded by `load_autoencoder` (select-tokens',
     answer's loader), reproduces encode, decode, forward and decode of raw codes."""
-    shapes = {}
-    for n, (out, inp) in enumerate([(48, 64), (40, 48), (32, 40), (16, 32)]):
-        shapes |= {
-            f"module.encoder.{3 * n}.weight": (out, inp),
-            f"module.encoder.{3 * n}.bias": (out,),
-        }
-        if n < 3:
-            shapes |= {
-                f"module.encoder.{3 * n + 1}.{k}": (out,)
-                for k in ("weight", "bias", "running_mean", "running_var")
-            }
-            shapes[f"module.encoder.{3 * n + 1}.num_batches_tracked"] = ()
-    for n, (out, inp) in enumerate([(32, 16), (40, 32), (48, 40), (64, 48)]):
-        shapes |= {
-            f"module.decoder.{2 * n}.weight": (out, inp),
-            f"module.decoder.{2 * n}.bias": (out,),
-        }
+    shapes = autoencoder_keys(64, [48, 40, 32, 16], [32, 40, 48])
     torch.save(rule_state(shapes), tmp_path / "best_ckpt.pth")
     config, state = convert_autoencoder(
         tmp_path / "best_ckpt.pth", load_torch_pickle(tmp_path / "best_ckpt.pth")
@@ -172,3 +164,15 @@ def test_code_widths_must_agree(tmp_path: Path):
             tmp_path / "ae",
         )
     assert not (tmp_path / "splat").exists()
+
+
+def test_released_params_placeholder_and_the_3d_model_alone(tmp_path: Path):
+    where = "params.yaml [released]"
+    default = from_mapping(ReleasedParams, {}, where)
+    assert default.splattalk is None and default.autoencoder is None
+    assert (Path(__file__).parents[1] / NO_CHECKPOINT).is_file()  # the DAG's dep when training
+    both = {"splattalk_ckpt": "released/a.ckpt", "autoencoder_pth": "released/b.pth"}
+    assert from_mapping(ReleasedParams, both, where).splattalk == Path("released/a.ckpt")
+    assert from_mapping(ReleasedParams, {"autoencoder_pth": "b.pth"}, where).splattalk is None
+    with pytest.raises(InputError, match=r"\[released\]: splattalk_ckpt needs autoencoder_pth"):
+        from_mapping(ReleasedParams, {"splattalk_ckpt": "released/a.ckpt"}, where)

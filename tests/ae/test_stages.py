@@ -15,8 +15,11 @@ import numpy as np
 import pytest
 import torch
 import zarr
+from released_weights import autoencoder_keys, rule_state
+from safetensors.torch import load_file
+from scipy.special import erf
 
-from pipeline.artifacts.tokens import create_tokens
+from pipeline.artifacts.tokens import create_tokens, open_token_stores
 from pipeline.autoencoder.model import load_autoencoder
 from pipeline.core.errors import InputError
 from pipeline.stages.encode_targets import EncodeTargetsParams
@@ -173,3 +176,52 @@ def test_ddp_under_torchrun_on_cpu(tmp_path: Path):
     metrics = json.loads((tmp_path / "ae" / "metrics.json").read_text())
     assert metrics["train_tokens_per_epoch"] == 6 * 729 and metrics["heldout_tokens"] == 3 * 729
     assert load_autoencoder(tmp_path / "ae").config.in_dim == D
+
+
+def gelu(x: np.ndarray) -> np.ndarray:
+    return 0.5 * x * (1 + erf(x / np.sqrt(2)))
+
+
+def released_forward(state: dict[str, torch.Tensor], x: np.ndarray) -> np.ndarray:
+    """The released autoencoder (Linear, then BatchNorm in eval + GELU before each further
+    Linear; codes divided by their norm; Linear, GELU between; `module.` keys) in float64
+    numpy, from its state dict alone."""
+    w = {k.removeprefix("module."): v.double().numpy() for k, v in state.items()}
+    h, n = x.astype(np.float64), 0
+    while f"encoder.{3 * n}.weight" in w:
+        h = h @ w[f"encoder.{3 * n}.weight"].T + w[f"encoder.{3 * n}.bias"]
+        bn = f"encoder.{3 * n + 1}."
+        if bn + "weight" in w:
+            h = (h - w[bn + "running_mean"]) / np.sqrt(w[bn + "running_var"] + 1e-5)
+            h = gelu(h * w[bn + "weight"] + w[bn + "bias"])
+        n += 1
+    h, n = h / np.linalg.norm(h, axis=-1, keepdims=True), 0
+    while f"decoder.{2 * n}.weight" in w:
+        h = h @ w[f"decoder.{2 * n}.weight"].T + w[f"decoder.{2 * n}.bias"]
+        n += 1
+        h = gelu(h) if f"decoder.{2 * n}.weight" in w else h
+    return h
+
+
+def test_train_ae_adopts_a_released_autoencoder_and_scores_it(tmp_path: Path):
+    tokens = low_rank_stores(tmp_path / "tokens", scenes=3, frames=2)
+    state = rule_state(autoencoder_keys(D, [48, 32, 16], [32, 48]))
+    torch.save(state, tmp_path / "best_ckpt.pth")
+    metrics = train_ae(PARAMS, tokens, tmp_path / "ae", live_dir=tmp_path / "live",
+                       released=tmp_path / "best_ckpt.pth")  # fmt: skip
+    written = load_file(tmp_path / "ae" / "model.safetensors")
+    assert written.keys() == {k.removeprefix("module.") for k in state}
+    assert all(torch.equal(written[k.removeprefix("module.")], v) for k, v in state.items())
+    assert metrics["epochs"] == 0 and json.loads((tmp_path / "ae" / "metrics.json").read_text())
+    x = np.concatenate([s.tokens[:].reshape(-1, D) for s in
+                        open_token_stores(tokens, metrics["heldout_scenes"])])  # fmt: skip
+    recon = released_forward(state, x)
+    cosine = (recon * x).sum(-1) / np.linalg.norm(recon, axis=-1) / np.linalg.norm(x, axis=-1)
+    assert metrics["heldout_cosine"] == pytest.approx(cosine.mean(), abs=1e-5)
+    assert metrics["heldout_tokens"] == len(x)
+    assert not (tmp_path / "live" / "plots" / "metrics" / "train").exists()  # nothing trained
+    wrong = tmp_path / "wrong.pth"
+    torch.save(rule_state(autoencoder_keys(32, [16], [24])), wrong)
+    with pytest.raises(InputError, match="takes 32-d tokens, the token stores hold 64-d"):
+        train_ae(PARAMS, tokens, tmp_path / "ae2", released=wrong)
+    assert not (tmp_path / "ae2").exists()
