@@ -11,8 +11,11 @@ from pathlib import Path
 import pytest
 import torch
 from freesplat.wall import tiny_params, write_scene
+from released_weights import lightning_checkpoint, rule_state, small_encoder_keys
 from safetensors.torch import load_file
 
+from pipeline.artifacts.released import ImportCheckpointParams
+from pipeline.core.errors import InputError
 from pipeline.freesplat.checkpoint import checkpoints
 from pipeline.stages import train_splat
 
@@ -119,3 +122,30 @@ def test_two_process_ddp_gives_the_gradients_of_one_process(tmp_path):
         assert single.keys() == ddp.keys()
         for name in single:
             assert torch.allclose(single[name], ddp[name], rtol=1e-4, atol=1e-7), name
+
+
+def test_train_splat_adopts_a_released_checkpoint(tmp_path):
+    """released set: nothing trains, the released tensors are written under our names (the
+    evaluation's BatchNorm statistic updates not kept), metrics say so; a checkpoint whose
+    feature slot is not the targets' code width is one line, nothing written."""
+    scene = write_scene(tmp_path, frames=4, code_dim=8)
+    shapes = ImportCheckpointParams(num_views=2, depth_multiplier=0.06)
+    params = tiny_params(context_views=2, eval_targets=1)
+    states = {c: rule_state(small_encoder_keys(2, c)) for c in (8, 16)}
+    for code_dim, state in states.items():
+        torch.save(lightning_checkpoint(state), tmp_path / f"c{code_dim}.ckpt")
+    released = (tmp_path / "c8.ckpt", shapes)
+    metrics = train_splat.run(params, *scene, tmp_path / "model", tmp_path / "ckpt",
+                              tmp_path / "metrics.json", tmp_path / "live", device="cpu",
+                              released=released)  # fmt: skip
+    assert metrics["steps"] == 0 and metrics["released"] == str(tmp_path / "c8.ckpt")
+    assert {"eval_psnr", "eval_cosine"} <= metrics.keys() and not (tmp_path / "ckpt").exists()
+    written = load_file(tmp_path / "model" / "model.safetensors")
+    assert len(written) == len(states[8]) - 15  # docs/released.md: 15 keys dropped
+    for key, value in written.items():
+        assert torch.equal(value, states[8][f"encoder.{key}"]), key
+    assert (tmp_path / "live" / "plots" / "metrics" / "eval" / "psnr.tsv").is_file()
+    with pytest.raises(InputError, match="its codes are 16-d, the targets' 8-d"):
+        train_splat.run(params, *scene, tmp_path / "m16", tmp_path / "ckpt16",
+                        released=(tmp_path / "c16.ckpt", shapes), device="cpu")  # fmt: skip
+    assert not (tmp_path / "m16").exists()
