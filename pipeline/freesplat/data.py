@@ -1,4 +1,10 @@
-"""Training scenes: a views store joined with its targets store, and the per-step view samplers.
+"""Training scenes: a views store joined with its targets store, read on demand, and the
+per-step view samplers.
+
+A `SceneStore` keeps in memory only what is small (frame count, context rows, K, c2w, the
+scene id and open zarr handles); `frames` reads the rows a step or the evaluation asks for
+(RGB, codes, depth) from the stores, each chunk checked against its CRC32C, resamples the
+codes over the crop and moves just those frames to the device (docs/freesplat.md, "Memory").
 
 `fixed` draws a step's views from the store's context rows (the `count` frames of
 sample-frames); `released` draws them, as the released SplatTalk training does, from the
@@ -12,28 +18,23 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import zarr
 from torch import Tensor
 
-from pipeline.artifacts.views import read_views
+from pipeline.artifacts.views import open_views
 from pipeline.artifacts.zarr_groups import open_store, read
 from pipeline.core.errors import InputError
 
 
 @dataclasses.dataclass
-class Scene:
-    """One scene's frames as tensors: everything a training step or the evaluation reads."""
+class Frames:
+    """Some frames of one scene as tensors on one device: what a step or the evaluation reads."""
 
-    scene_id: str
-    rgb: Tensor  # [F, 3, h, w] float in [0, 1]
-    K: Tensor  # [F, 3, 3] pixel intrinsics of rgb
-    c2w: Tensor  # [F, 4, 4]
-    codes: Tensor  # [F, h, w, C] float32: the 27x27 codes resampled over rgb's crop
-    depth: Tensor | None  # [F, h, w] metres, for evaluation only
-    context: np.ndarray  # [V] ascending rows of the context views (the views store's)
-
-    def to(self, device: torch.device) -> Scene:
-        moved = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        return Scene(**{k: v.to(device) if isinstance(v, Tensor) else v for k, v in moved.items()})
+    rgb: Tensor  # [n, 3, h, w] float in [0, 1]
+    K: Tensor  # [n, 3, 3] pixel intrinsics of rgb
+    c2w: Tensor  # [n, 4, 4]
+    codes: Tensor | None  # [n, h, w, C] float32: the 27x27 codes resampled over rgb's crop
+    depth: Tensor | None  # [n, h, w] metres, for evaluation only
 
 
 def crop_codes(codes: Tensor, crop: tuple[float, float, float, float], size: tuple[int, int]):
@@ -55,31 +56,89 @@ def crop_codes(codes: Tensor, crop: tuple[float, float, float, float], size: tup
     return sampled.permute(0, 2, 3, 1)
 
 
-def load_scene(views_path: Path, targets_path: Path) -> Scene:
-    """Read a views store and its targets store, checking that their frames agree."""
-    views = read_views(views_path, vlm=False)
-    _, members = open_store(targets_path, "targets store", ("codes", "frame_ids"))
-    frame_ids = read(members["frame_ids"], store=targets_path)
-    if not np.array_equal(frame_ids, views.frame_ids):
+@dataclasses.dataclass
+class SceneStore:
+    """One scene's views and targets stores: the small arrays in memory, images on demand."""
+
+    scene_id: str
+    views_path: Path
+    targets_path: Path
+    K: Tensor  # [F, 3, 3] float32
+    c2w: Tensor  # [F, 4, 4] float32
+    context: np.ndarray  # [V] ascending rows of the context views (the views store's)
+    crop: tuple[float, float, float, float]
+    rgb: zarr.Array  # [F, h, w, 3] uint8, a chunk a frame
+    codes: zarr.Array  # [F, g, g, C] float16, a chunk a frame
+    depth: zarr.Array | None  # [F, h, w] float32
+
+    @property
+    def n_frames(self) -> int:
+        return self.K.shape[0]
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return tuple(self.rgb.shape[1:3])
+
+    @property
+    def code_dim(self) -> int:
+        return self.codes.shape[-1]
+
+    def frames(
+        self, rows: np.ndarray, device: torch.device | str = "cpu", codes: bool = True,
+        depth: bool = False,
+    ) -> Frames:  # fmt: skip
+        """Frames `rows` (any order, repeats allowed) read from the stores onto `device`;
+        codes (cropped) and depth only when asked for. A damaged chunk is an `InputError`."""
+        unique, inverse = np.unique(np.asarray(rows, dtype=np.int64), return_inverse=True)
+        index = torch.from_numpy(inverse)
+
+        def load(array: zarr.Array, store: Path) -> Tensor:
+            return torch.from_numpy(read(array, (unique,), store=store, orthogonal=True))
+
+        rgb = load(self.rgb, self.views_path).permute(0, 3, 1, 2).float() / 255
+        code_maps = None
+        if codes:
+            raw = load(self.codes, self.targets_path).float()
+            code_maps = crop_codes(raw, self.crop, self.size)[index].to(device)
+        want_depth = depth and self.depth is not None
+        rows_t = torch.from_numpy(unique)[index]
+        return Frames(
+            rgb=rgb[index].to(device),
+            K=self.K[rows_t].to(device),
+            c2w=self.c2w[rows_t].to(device),
+            codes=code_maps,
+            depth=load(self.depth, self.views_path)[index].to(device) if want_depth else None,
+        )
+
+
+def open_scene(views_path: Path, targets_path: Path) -> SceneStore:
+    """Open a views store and its targets store, checking that their frames agree (frame_ids
+    and the codes' shape; no image is read)."""
+    views_path, targets_path = Path(views_path), Path(targets_path)
+    group = open_views(views_path)
+    members = dict(group.arrays())
+    frame_ids = read(members["frame_ids"], store=views_path)
+    _, targets = open_store(targets_path, "targets store", ("codes", "frame_ids"))
+    if not np.array_equal(read(targets["frame_ids"], store=targets_path), frame_ids):
         raise InputError(targets_path, f"frame_ids differ from those of {views_path}")
-    codes = members["codes"]
+    codes = targets["codes"]
     if codes.ndim != 4 or codes.shape[0] != len(frame_ids):
         raise InputError(targets_path / "codes", f"expected [F, g, g, C], found {codes.shape}")
-    size = views.rgb.shape[1:3]
-    return Scene(
-        scene_id=views.scene_id,
-        rgb=torch.from_numpy(views.rgb).permute(0, 3, 1, 2).float() / 255,
-        K=torch.from_numpy(views.K).float(),
-        c2w=torch.from_numpy(views.c2w).float(),
-        codes=crop_codes(
-            torch.from_numpy(read(codes, store=targets_path).astype(np.float32)), views.crop, size
-        ),
-        depth=None if views.depth is None else torch.from_numpy(views.depth),
-        context=views.context,
+    return SceneStore(
+        scene_id=str(group.attrs["scene_id"]),
+        views_path=views_path,
+        targets_path=targets_path,
+        K=torch.from_numpy(read(members["K"], store=views_path)).float(),
+        c2w=torch.from_numpy(read(members["c2w"], store=views_path)).float(),
+        context=read(members["context"], store=views_path),
+        crop=tuple(group.attrs["crop"]),
+        rgb=members["rgb"],
+        codes=codes,
+        depth=members.get("depth"),
     )
 
 
-def load_scenes(views_dir: Path, targets_dir: Path) -> list[Scene]:
+def open_scenes(views_dir: Path, targets_dir: Path) -> list[SceneStore]:
     """Every `<scene>.zarr` under `views_dir` that has a targets store, sorted by name."""
     paths = sorted(Path(views_dir).glob("*.zarr"))
     if not paths:
@@ -87,7 +146,7 @@ def load_scenes(views_dir: Path, targets_dir: Path) -> list[Scene]:
     missing = [p.name for p in paths if not (Path(targets_dir) / p.name).exists()]
     if missing:
         raise InputError(targets_dir, f"no targets store for {', '.join(missing)}")
-    return [load_scene(p, Path(targets_dir) / p.name) for p in paths]
+    return [open_scene(p, Path(targets_dir) / p.name) for p in paths]
 
 
 VIEW_SAMPLERS = ("fixed", "released")
@@ -148,3 +207,12 @@ def sample_batch(
     n = len(rows)
     context = rows[context_indices(n, n_context, int(rng.integers(n)))]
     return Batch(scene, context, rows[rng.integers(n, size=n_targets)])
+
+
+def read_batch(
+    scenes: list[SceneStore], batch: Batch, device: torch.device | str = "cpu"
+) -> tuple[Frames, Frames]:
+    """The frames of one step on `device`: its context views (no codes: the model does not
+    read them) and its target views."""
+    scene = scenes[batch.scene]
+    return scene.frames(batch.context, device, codes=False), scene.frames(batch.targets, device)

@@ -32,7 +32,7 @@ from pipeline import freesplat
 from pipeline.core.atomic import atomic_path
 from pipeline.core.distributed import mean_over_ranks, process_group
 from pipeline.core.errors import InputError
-from pipeline.core.fingerprint import file_sha256, fingerprint
+from pipeline.core.fingerprint import file_sha256, fingerprint, identity
 from pipeline.core.params import check, from_mapping, param, seed_param
 from pipeline.core.progress import StageTimer, console, track
 from pipeline.core.torch_setup import seed_everything, set_torch_threads
@@ -40,10 +40,11 @@ from pipeline.freesplat.checkpoint import latest_state, load_checkpoint, save_ch
 from pipeline.freesplat.config import FreeSplatConfig
 from pipeline.freesplat.data import (
     VIEW_SAMPLERS,
-    Batch,
-    Scene,
+    Frames,
+    SceneStore,
     context_indices,
-    load_scenes,
+    open_scenes,
+    read_batch,
     sample_batch,
 )
 from pipeline.freesplat.losses import BACKBONE_WEIGHTS, LossWeights, SplatLoss
@@ -97,31 +98,33 @@ def code_identity() -> list[tuple[str, str]]:
     return [(f.name, file_sha256(f)) for f in files]
 
 
-def run_fingerprint(params: TrainSplatParams, scenes: list[Scene]) -> str:
-    """What a checkpoint must match to be resumed: params that change training, the data and
-    the code."""
+def run_fingerprint(params: TrainSplatParams, scenes: list[SceneStore]) -> str:
+    """What a checkpoint must match to be resumed: params that change training, the data (each
+    store's stamp, or its content hash when unstamped) and the code."""
     values = dataclasses.asdict(params)
     for name in ("checkpoint_every", "keep_checkpoints", "eval_targets", "threads"):
         values.pop(name)
-    data = [(s.scene_id, s.rgb.shape[0], s.codes.shape[-1], s.context.tolist()) for s in scenes]
-    arrays = [a.numpy() for s in scenes for a in (s.rgb, s.codes)]
-    return fingerprint(values, data, code_identity(), arrays)
+    data = [(s.scene_id, s.n_frames, s.code_dim, s.context.tolist(), identity(s.views_path),
+             identity(s.targets_path)) for s in scenes]  # fmt: skip
+    return fingerprint(values, data, code_identity())
 
 
 def step_loss(
-    model: torch.nn.Module, loss_fn: SplatLoss, scene: Scene, batch: Batch
+    model: torch.nn.Module, loss_fn: SplatLoss, context: Frames, targets: Frames
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """The loss of one step: Gaussians from the context views, rendered at the targets."""
-    ctx, tgt = torch.from_numpy(batch.context), torch.from_numpy(batch.targets)
-    gaussians, _ = model(scene.rgb[ctx], scene.K[ctx], scene.c2w[ctx])
-    size = tuple(scene.rgb.shape[-2:])
-    out = render(gaussians, scene.c2w[tgt], scene.K[tgt], size)
-    return loss_fn(out.rgb, scene.rgb[tgt].permute(0, 2, 3, 1), out.codes, scene.codes[tgt])
+    gaussians, _ = model(context.rgb, context.K, context.c2w)
+    out = render(gaussians, targets.c2w, targets.K, tuple(context.rgb.shape[-2:]))
+    return loss_fn(out.rgb, targets.rgb.permute(0, 2, 3, 1), out.codes, targets.codes)
 
 
 @torch.no_grad()
 def evaluate(
-    model: SplatModel, loss_fn: SplatLoss, scenes: list[Scene], params: TrainSplatParams
+    model: SplatModel,
+    loss_fn: SplatLoss,
+    scenes: list[SceneStore],
+    params: TrainSplatParams,
+    device: torch.device | str = "cpu",
 ) -> dict[str, float]:
     """Per scene: `context_views` of the store's context rows (uniform from the first),
     `eval_targets` rendered views uniform over all its frames from the middle one, and depth
@@ -130,19 +133,18 @@ def evaluate(
     model.eval()
     sums: dict[str, list[float]] = {"psnr": [], "cosine": [], "abs_rel": []}
     for scene in scenes:
-        frames = scene.rgb.shape[0]
+        frames = scene.n_frames
         rows = scene.context[context_indices(len(scene.context), params.context_views, 0)]
-        ctx = torch.from_numpy(rows)
-        gaussians, depth = model(scene.rgb[ctx], scene.K[ctx], scene.c2w[ctx])
-        if scene.depth is not None:
-            gt = scene.depth[ctx]
+        ctx = scene.frames(rows, device, codes=False, depth=True)
+        gaussians, depth = model(ctx.rgb, ctx.K, ctx.c2w)
+        if ctx.depth is not None:
+            gt = ctx.depth
             valid = gt > 0
             sums["abs_rel"].append(float(((depth - gt).abs() / gt)[valid].mean()))
         if params.eval_targets:
-            tgt = torch.from_numpy(context_indices(frames, params.eval_targets, frames // 2))
-            out = render(gaussians, scene.c2w[tgt], scene.K[tgt], tuple(scene.rgb.shape[-2:]))
-            _, terms = loss_fn(out.rgb, scene.rgb[tgt].permute(0, 2, 3, 1), out.codes,
-                               scene.codes[tgt])  # fmt: skip
+            tgt = scene.frames(context_indices(frames, params.eval_targets, frames // 2), device)
+            out = render(gaussians, tgt.c2w, tgt.K, scene.size)
+            _, terms = loss_fn(out.rgb, tgt.rgb.permute(0, 2, 3, 1), out.codes, tgt.codes)
             sums["psnr"].append(terms["psnr"])
             sums["cosine"].append(terms["cosine"])
     model.train()
@@ -202,16 +204,15 @@ def run(
     """Train on every scene under `views_dir` that has targets; returns the metrics."""
     check(params, "train_splat params")
     set_torch_threads(params.threads)
-    scenes_cpu = load_scenes(Path(views_dir), Path(targets_dir))
-    code_dims = {s.codes.shape[-1] for s in scenes_cpu}
+    scenes = open_scenes(Path(views_dir), Path(targets_dir))
+    code_dims = {s.code_dim for s in scenes}
     if len(code_dims) != 1:
         raise InputError(targets_dir, f"targets disagree on the code size: {sorted(code_dims)}")
     cfg = dataclasses.replace(params.model, code_dim=code_dims.pop())
-    run_id = run_fingerprint(params, scenes_cpu)
+    run_id = run_fingerprint(params, scenes)
     checkpoints_dir = Path(checkpoints_dir)
     timer = StageTimer("train-splat", "steps")
     with process_group(device) as (rank, world, target):
-        scenes = [s.to(target) for s in scenes_cpu]
         seed_everything(params.seed)
         loss_fn = SplatLoss(params.loss, params.lpips_net, cfg.mode).to(target)
         model = build_model(cfg).to(target)
@@ -226,9 +227,9 @@ def run(
         if start:
             console.print(f"train-splat: resuming after step {start} from {found[0]}")
         depth_only = dataclasses.replace(params, eval_targets=0)
-        abs_rel_start = evaluate(model, loss_fn, scenes, depth_only)
+        abs_rel_start = evaluate(model, loss_fn, scenes, depth_only, target)
         history: list[dict[str, float]] = []
-        pools = [(s.rgb.shape[0], s.context) for s in scenes]
+        pools = [(s.n_frames, s.context) for s in scenes]
 
         def save(done: int) -> Path:
             return save_checkpoint(checkpoints_dir, done, model, optimizer, scheduler, run_id,
@@ -238,7 +239,8 @@ def run(
             for step in track(range(start, params.steps), "training the splat model"):
                 batch = sample_batch(pools, params.context_views, params.target_views,
                                      params.seed, step, rank, params.view_sampler)  # fmt: skip
-                loss, terms = step_loss(trained, loss_fn, scenes[batch.scene], batch)
+                context, targets = read_batch(scenes, batch, target)
+                loss, terms = step_loss(trained, loss_fn, context, targets)
                 terms = mean_over_ranks({"loss": float(loss.detach()), **terms}, target)
                 if not np.isfinite(terms["loss"]):
                     where = save(step) if rank == 0 else checkpoints_dir
@@ -260,7 +262,7 @@ def run(
                 if rank == 0 and ((step + 1) % params.checkpoint_every == 0 or
                                   step + 1 == params.steps):  # fmt: skip
                     save(step + 1)
-        final = evaluate(model, loss_fn, scenes, params)
+        final = evaluate(model, loss_fn, scenes, params, target)
         metrics: dict[str, Any] = {
             "steps": params.steps,
             "resumed_from": start,

@@ -30,7 +30,7 @@ from pipeline.artifacts.views import read_views
 from pipeline.autoencoder.model import Autoencoder, AutoencoderConfig, save_autoencoder
 from pipeline.cli import app
 from pipeline.core.errors import InputError
-from pipeline.freesplat.data import load_scene
+from pipeline.freesplat.data import open_scene
 from pipeline.freesplat.model import FreeSplat, save_model
 from pipeline.stages import encode_targets, export_gaussians, extract_tokens, sample_frames
 from pipeline.stages import make_tiny_vlm as tiny_vlm
@@ -149,7 +149,7 @@ def test_deleted_targets_chunk_is_named_and_rebuilt(chain: Path, tmp_path: Path)
     store = root / "targets" / f"{SCENES[1]}.zarr"
     (store / "codes" / "c" / "0" / "0" / "0" / "0").unlink()
     with pytest.raises(InputError) as err:
-        load_scene(root / "views" / f"{SCENES[1]}.zarr", store)
+        open_scene(root / "views" / f"{SCENES[1]}.zarr", store)
     assert str(err.value) == (
         f"{store}: damaged targets store: array 'codes' lacks chunk c/0/0/0/0 "
         "(deleted or never written)"

@@ -10,7 +10,7 @@ from freesplat.wall import FOCAL, WALL_Z, camera, write_scene
 
 from pipeline.freesplat.config import FreeSplatConfig
 from pipeline.freesplat.cost_volume import CostVolume, inverse_depth_planes, select_sources
-from pipeline.freesplat.data import crop_codes, load_scene
+from pipeline.freesplat.data import crop_codes, open_scene
 from pipeline.freesplat.depth import DepthOutput
 from pipeline.freesplat.fusion import TripletFusion, view_triplets
 from pipeline.freesplat.geometry import (
@@ -130,5 +130,6 @@ def test_codes_are_resampled_over_the_crop(tmp_path):
     expected = 0.25 + (torch.arange(8) + 0.5) / 8 * 0.5
     assert torch.allclose(out[0, 0, :, 0], expected, atol=1e-5)
     views, targets = write_scene(tmp_path)
-    scene = load_scene(views / "wall0000_00.zarr", targets / "wall0000_00.zarr")
-    assert scene.codes.shape == (6, 32, 32, 8) and scene.depth is not None
+    scene = open_scene(views / "wall0000_00.zarr", targets / "wall0000_00.zarr")
+    frames = scene.frames(np.arange(6), depth=True)
+    assert frames.codes.shape == (6, 32, 32, 8) and frames.depth.shape == (6, 32, 32)

@@ -91,8 +91,8 @@ def test_a_non_finite_loss_stops_after_saving(tmp_path, monkeypatch):
     scene = write_scene(tmp_path, frames=4)
     real = train_splat.step_loss
 
-    def poisoned(model, loss_fn, scene, batch):
-        loss, terms = real(model, loss_fn, scene, batch)
+    def poisoned(model, loss_fn, context, targets):
+        loss, terms = real(model, loss_fn, context, targets)
         return loss * float("nan"), terms
 
     monkeypatch.setattr(train_splat, "step_loss", poisoned)

@@ -17,9 +17,10 @@ def test_released_context_is_torch_linspace_exactly(n_context: int):
     100 views: point 50 is 6.999..., so frame 6, where exact arithmetic gives 7)."""
     for n_frames in [*range(1, 260), 1000, 5578]:
         for start in sorted({0, 1, n_frames // 3, n_frames - 1}):
-            expected = torch.linspace(
-                start, start + n_frames, n_context + 1, dtype=torch.int64
-            )[:-1] % n_frames
+            expected = (
+                torch.linspace(start, start + n_frames, n_context + 1, dtype=torch.int64)[:-1]
+                % n_frames
+            )
             got = released_context(n_frames, n_context, start)
             assert got.tolist() == expected.tolist(), (n_frames, n_context, start)
     assert released_context(14, 100, 0)[50] == 6 and context_indices(14, 14, 0)[7] == 7

@@ -15,6 +15,7 @@ import numpy as np
 import zarr
 
 from pipeline.artifacts.views import Views, write_views
+from pipeline.artifacts.zarr_groups import create_array
 
 WALL_Z = 3.0
 FRAME_W, FRAME_H = 40, 32  # the full frame; the splat image is its centre 32 x 32
@@ -58,8 +59,12 @@ def hit_wall(c2w: np.ndarray, u: np.ndarray, v: np.ndarray, K: np.ndarray):
     return c2w[:3, 3] + t[..., None] * world_dirs, t  # depth = t since ray z = 1
 
 
-def write_scene(root: Path, name: str = "wall0000_00", frames: int = 6, code_dim: int = 8):
-    """Write `<root>/views/<name>.zarr` and `<root>/targets/<name>.zarr`; return both dirs."""
+def write_scene(
+    root: Path, name: str = "wall0000_00", frames: int = 6, code_dim: int = 8,
+    context: np.ndarray | None = None,
+):  # fmt: skip
+    """Write `<root>/views/<name>.zarr` and `<root>/targets/<name>.zarr` (`context`: the
+    context rows, default every frame); return both dirs."""
     x0 = (FRAME_W - 32) / 2
     K_full = np.array([[FOCAL, 0, FRAME_W / 2], [0, FOCAL, FRAME_H / 2], [0, 0, 1]])
     K = K_full.copy()
@@ -86,11 +91,13 @@ def write_scene(root: Path, name: str = "wall0000_00", frames: int = 6, code_dim
         source_size=(FRAME_W, FRAME_H),
         crop=(x0 / FRAME_W, 0.0, 1 - x0 / FRAME_W, 1.0),
         depth=np.stack(depth),
+        context=context,
     )
     write_views(root / "views" / f"{name}.zarr", views, {})
     group = zarr.open_group(root / "targets" / f"{name}.zarr", mode="w", zarr_format=3)
-    group.create_array("codes", data=np.stack(codes).astype(np.float16))
-    group.create_array("frame_ids", data=views.frame_ids)
+    codes = np.stack(codes).astype(np.float16)  # chunked by frame, as encode-targets writes
+    create_array(group, "codes", codes.shape, codes.dtype, (1, *codes.shape[1:]))[...] = codes
+    create_array(group, "frame_ids", views.frame_ids.shape, "int64")[...] = views.frame_ids
     return root / "views", root / "targets"
 
 
