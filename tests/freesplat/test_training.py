@@ -106,7 +106,10 @@ def test_a_non_finite_loss_stops_after_saving(tmp_path, monkeypatch):
 def test_two_process_ddp_gives_the_gradients_of_one_process(tmp_path):
     write_scene(tmp_path, frames=4)
     worker = Path(__file__).with_name("ddp_worker.py")
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1]), "OMP_NUM_THREADS": "1"}
+    path = os.pathsep.join(
+        filter(None, [str(Path(__file__).parents[1]), os.environ.get("PYTHONPATH")])
+    )
+    env = {**os.environ, "PYTHONPATH": path, "OMP_NUM_THREADS": "1"}
     subprocess.run([sys.executable, str(worker), str(tmp_path), "single"], check=True, env=env)
     subprocess.run(
         [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
