@@ -42,6 +42,12 @@ def peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def rss_mib() -> float:
+    """This process's resident set now (Linux)."""
+    status = Path("/proc/self/status").read_text()
+    return int(next(x for x in status.splitlines() if x.startswith("VmRSS:")).split()[1]) / 1024
+
+
 def whole(scenes: list[SceneStore]) -> list[Frames]:
     """Every frame of every scene read into memory (train-splat before the reader)."""
     return [s.frames(np.arange(s.n_frames)) for s in scenes]
@@ -135,7 +141,7 @@ def write_pool(root: Path, scenes: int, frames: int, code_dim: int) -> None:
 def measure_rss(root: Path, mode: str, steps: int) -> None:
     """In this process: open the pool, then read it whole or `steps` paper-size batches."""
     torch.set_num_threads(1)
-    base = peak_rss_mib()
+    base = rss_mib()
     start = time.perf_counter()
     scenes = open_scenes(root / "views", root / "targets")
     opened = time.perf_counter() - start
@@ -147,7 +153,8 @@ def measure_rss(root: Path, mode: str, steps: int) -> None:
         for step in range(steps):
             read_batch(scenes, sample_batch(pools, *PAPER_VIEWS, seed=0, step=step, rank=0))
         size = 0.0
-    print(f"{mode} {base:.0f} {peak_rss_mib():.0f} {opened:.1f} {time.perf_counter() - start:.1f} "
+    total = time.perf_counter() - start
+    print(f"{mode} {base:.0f} {rss_mib():.0f} {peak_rss_mib():.0f} {opened:.1f} {total:.1f} "
           f"{size:.0f}")  # fmt: skip
 
 
@@ -158,17 +165,18 @@ def rss_table(scenes: int, frames: int, code_dim: int, steps: int) -> None:
         write_pool(root, scenes, frames, code_dim)
         print(f"\npool: {scenes} scenes x {frames} frames, C = {code_dim} "
               f"(written in {time.perf_counter() - start:.0f} s)\n")  # fmt: skip
-        print("| reader | peak RSS (MiB) | after imports (MiB) | frames held (MiB) | "
+        print("| reader | RSS after imports (MiB) | RSS at the end | peak RSS | frames held | "
               "open (s) | total (s) |")  # fmt: skip
-        print("|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|")
         for mode in ("memory", "demand"):
             out = subprocess.run(
                 [sys.executable, __file__, "--rss-child", mode, str(root), "--steps", str(steps)],
                 check=True, capture_output=True, text=True,
             ).stdout.split()  # fmt: skip
             label = "in memory" if mode == "memory" else f"on demand ({steps} steps of 100 + 100)"
-            base, peak, opened, total, held = out[1:]
-            print(f"| {label} | {peak} | {base} | {held} | {opened} | {total} |", flush=True)
+            base, end, peak, opened, total, held = out[1:]
+            print(f"| {label} | {base} | {end} | {peak} | {held} | {opened} | {total} |",
+                  flush=True)  # fmt: skip
     finally:
         shutil.rmtree(root)
 

@@ -14,7 +14,10 @@ store's whole frame pool (docs/freesplat.md, "Views per step").
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 import torch
@@ -35,6 +38,10 @@ class Frames:
     c2w: Tensor  # [n, 4, 4]
     codes: Tensor | None  # [n, h, w, C] float32: the 27x27 codes resampled over rgb's crop
     depth: Tensor | None  # [n, h, w] metres, for evaluation only
+
+    def to(self, device: torch.device | str) -> Frames:
+        moved = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        return Frames(**{k: None if v is None else v.to(device) for k, v in moved.items()})
 
 
 def crop_codes(codes: Tensor, crop: tuple[float, float, float, float], size: tuple[int, int]):
@@ -209,10 +216,22 @@ def sample_batch(
     return Batch(scene, context, rows[rng.integers(n, size=n_targets)])
 
 
-def read_batch(
-    scenes: list[SceneStore], batch: Batch, device: torch.device | str = "cpu"
-) -> tuple[Frames, Frames]:
-    """The frames of one step on `device`: its context views (no codes: the model does not
+def read_batch(scenes: list[SceneStore], batch: Batch) -> tuple[Frames, Frames]:
+    """The frames of one step on the CPU: its context views (no codes: the model does not
     read them) and its target views."""
     scene = scenes[batch.scene]
-    return scene.frames(batch.context, device, codes=False), scene.frames(batch.targets, device)
+    return scene.frames(batch.context, codes=False), scene.frames(batch.targets)
+
+
+T = TypeVar("T")
+
+
+def prefetched(read: Callable[[int], T], steps: range) -> Iterator[tuple[int, T]]:
+    """(step, read(step)) for each step in order, the next step's read running in a background
+    thread while the caller works on this one; an error of read(k) is raised at step k."""
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="prefetch") as pool:
+        ahead = pool.submit(read, steps[0]) if steps else None
+        for i, step in enumerate(steps):
+            current = ahead
+            ahead = pool.submit(read, steps[i + 1]) if i + 1 < len(steps) else None
+            yield step, current.result()

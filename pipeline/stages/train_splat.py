@@ -44,6 +44,7 @@ from pipeline.freesplat.data import (
     SceneStore,
     context_indices,
     open_scenes,
+    prefetched,
     read_batch,
     sample_batch,
 )
@@ -235,11 +236,16 @@ def run(
             return save_checkpoint(checkpoints_dir, done, model, optimizer, scheduler, run_id,
                                    params.keep_checkpoints)  # fmt: skip
 
+        def draw(step: int) -> tuple[Frames, Frames]:
+            batch = sample_batch(pools, params.context_views, params.target_views, params.seed,
+                                 step, rank, params.view_sampler)  # fmt: skip
+            return read_batch(scenes, batch)
+
+        steps = range(start, params.steps)
         with _live(live_dir if rank == 0 else None, start) as live:
-            for step in track(range(start, params.steps), "training the splat model"):
-                batch = sample_batch(pools, params.context_views, params.target_views,
-                                     params.seed, step, rank, params.view_sampler)  # fmt: skip
-                context, targets = read_batch(scenes, batch, target)
+            for step, views in track(prefetched(draw, steps), "training the splat model",
+                                     len(steps)):  # fmt: skip
+                context, targets = (v.to(target) for v in views)
                 loss, terms = step_loss(trained, loss_fn, context, targets)
                 terms = mean_over_ranks({"loss": float(loss.detach()), **terms}, target)
                 if not np.isfinite(terms["loss"]):

@@ -5,6 +5,7 @@ in a chunk read mid-training is still a one-line error naming the store."""
 from __future__ import annotations
 
 import dataclasses
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,7 @@ from pipeline.freesplat.data import (
     Frames,
     crop_codes,
     open_scenes,
+    prefetched,
     read_batch,
     sample_batch,
 )
@@ -154,3 +156,22 @@ def test_frames_that_disagree_are_caught_at_open(tmp_path):
         f"{targets / 'wall0000_00.zarr'}: frame_ids differ from those of "
         f"{views / 'wall0000_00.zarr'}"
     )
+
+
+def test_prefetch_reads_the_next_step_during_this_one_and_raises_in_order():
+    started = threading.Event()
+
+    def read(step: int) -> int:
+        if step == 11:
+            started.set()
+        if step == 13:
+            raise InputError(Path("store"), "damaged")
+        return step * step
+
+    steps = prefetched(read, range(10, 14))
+    assert next(steps) == (10, 100)
+    assert next(steps) == (11, 121) and started.is_set()
+    assert next(steps) == (12, 144)
+    with pytest.raises(InputError, match="damaged"):
+        next(steps)
+    assert list(prefetched(read, range(5, 5))) == []
