@@ -200,7 +200,7 @@ def make_optimizer(
 def adopt_released(
     path: Path,
     shapes: ImportCheckpointParams,
-    scenes_cpu: list[Scene],
+    scenes: list[SceneStore],
     params: TrainSplatParams,
     out: Path,
     metrics_path: Path | None,
@@ -210,14 +210,14 @@ def adopt_released(
     """The released 3D model at `path` in place of a trained one: scored as the end of training
     scores (one dvclive step), written as train-splat writes; `steps` and `model` unused."""
     model = load_released_splat(path, **dataclasses.asdict(shapes))
-    code_dim = scenes_cpu[0].codes.shape[-1]
+    code_dim = scenes[0].code_dim
     if model.cfg.code_dim != code_dim:
         raise InputError(path, f"its codes are {model.cfg.code_dim}-d, the targets' {code_dim}-d "
                                "(released.autoencoder_pth must be its autoencoder)")  # fmt: skip
     state = copy.deepcopy(model.state_dict())  # the released backbone's BatchNorm updates its stats
     with process_group(device) as (rank, world, target):
         loss_fn = SplatLoss(params.loss, params.lpips_net, model.cfg.mode).to(target)
-        final = evaluate(model.to(target), loss_fn, [s.to(target) for s in scenes_cpu], params)
+        final = evaluate(model.to(target), loss_fn, scenes, params, target)
         metrics: dict[str, Any] = {
             "steps": 0,
             "released": str(path),
@@ -262,7 +262,7 @@ def run(
     if len(code_dims) != 1:
         raise InputError(targets_dir, f"targets disagree on the code size: {sorted(code_dims)}")
     if released is not None:
-        return adopt_released(*released, scenes_cpu, params, Path(out), metrics_path, live_dir,
+        return adopt_released(*released, scenes, params, Path(out), metrics_path, live_dir,
                               device)  # fmt: skip
     cfg = dataclasses.replace(params.model, code_dim=code_dims.pop())
     run_id = run_fingerprint(params, scenes)
