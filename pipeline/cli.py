@@ -153,6 +153,31 @@ def make_tiny_vlm_command(
     make_tiny_vlm.run(params, corpus, out)
 
 
+@stage_command("pretrain-tiny-vlm")
+def pretrain_tiny_vlm_command(
+    out: Annotated[Path, typer.Option(help="where the trained model directory is written")] = Path(
+        "data/models/tiny-llava-ov-2d"
+    ),
+    metrics: Annotated[Path, typer.Option(help="the metrics JSON file")] = Path(
+        "reports/pretrain_tiny_vlm/metrics.json"
+    ),
+    params_file: ParamsOption = DEFAULT_PARAMS,
+    seed: SeedOption = None,
+) -> None:
+    """Train the tiny LLaVA-OneVision on 2D captions and questions of its own synthetic rooms."""
+    from pipeline.core.params import load_section
+    from pipeline.stages import pretrain_tiny_vlm
+    from pipeline.synth.params import SynthParams
+    from pipeline.vlm.tiny import TinyVLMParams
+
+    params = load_section(
+        pretrain_tiny_vlm.PretrainTinyVLMParams, "pretrain_tiny_vlm", params_file, {"seed": seed}
+    )
+    widths = load_section(TinyVLMParams, "make_tiny_vlm", params_file)
+    synth = load_section(SynthParams, "synth", params_file)
+    pretrain_tiny_vlm.run(params, widths, synth, out, metrics)
+
+
 @stage_command("extract-tokens")
 def extract_tokens_command(
     views: Annotated[Path, typer.Option(help="a folder of <scene>.zarr view stores")] = Path(

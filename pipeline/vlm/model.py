@@ -151,17 +151,20 @@ class VLM:
             raise ValueError(
                 f"expected {self.image_size}x{self.image_size} images, got {tuple(rgb.shape[1:3])}"
             )
+        return self.model.model.multi_modal_projector(self.vision_features(rgb))
+
+    @torch.inference_mode()
+    def vision_features(self, rgb: torch.Tensor | np.ndarray) -> torch.Tensor:
+        """The projector's input for uint8 [n, S, S, 3]: the vision tower's hidden state at
+        `vision_feature_layer` after the select strategy, [n, 729, vision width]."""
         pixels = self.normalise(rgb)
-        inner = self.model.model
-        out = inner.vision_tower(pixels, output_hidden_states=True, return_dict=True)
+        out = self.model.model.vision_tower(pixels, output_hidden_states=True, return_dict=True)
         layer = self.vision_feature_layer
         if isinstance(layer, int):
             feats = out.hidden_states[layer]
         else:
             feats = torch.cat([out.hidden_states[k] for k in layer], dim=-1)
-        if self.select_strategy == "default":
-            feats = feats[:, 1:]
-        return inner.multi_modal_projector(feats)
+        return feats[:, 1:] if self.select_strategy == "default" else feats
 
     # ----------------------------------------------------------------------------------------
     # (b) generation with visual embeddings in place of image placeholders

@@ -1,0 +1,231 @@
+"""Training the tiny LLaVA-OneVision on single-frame 2D data (LLaVA's recipe, in small):
+the vision tower stays frozen, so its features are computed once per frame; the projector and
+the LLM learn, first on captions ("<colour> <label>" of the visible objects), then on
+questions about what the frame shows, with captions mixed in.
+
+Each example shows the LLM a subset of the frame's real projector tokens: one token per
+`stride` x `stride` cell of the 27 x 27 grid (random within the cell), in grid order. The
+model is the pipeline's model at the pipeline's grid (`extract-tokens` stores all 729
+tokens); only the training examples are thinner, which makes a step about 5x cheaper. What
+is "visible" is recomputed on the kept tokens, so every answer is about what the LLM sees.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import torch
+
+from pipeline.synth import frames2d
+from pipeline.synth.scene_graph import Scene
+from pipeline.vlm.answerer import SHORT_ANSWER
+from pipeline.vlm.model import VLM
+
+CAPTION_PROMPT = "What objects are in the image?"
+IGNORE = -100
+
+
+@dataclasses.dataclass(frozen=True)
+class Example:
+    frame: int  # row of the feature table
+    keep: np.ndarray | None  # flat grid indices of the tokens shown; None: no image (blind)
+    question: str
+    answer: str
+
+
+@dataclasses.dataclass
+class FrameSet:
+    """Frames with their scene, per-patch object coverage [729, n] and frozen features."""
+
+    scenes: list[Scene]  # one per frame (shared objects)
+    coverage: list[np.ndarray]
+    features: torch.Tensor  # [n_frames, 729, vision_hidden], float32
+
+
+def stratified_keep(rng: np.random.Generator, side: int, stride: int) -> np.ndarray:
+    """One random patch per `stride` x `stride` cell, flat indices in grid order."""
+    cells = side // stride
+    i = np.arange(cells)[:, None] * stride + rng.integers(stride, size=(cells, cells))
+    j = np.arange(cells)[None, :] * stride + rng.integers(stride, size=(cells, cells))
+    return (i * side + j).reshape(-1)
+
+
+def draw(frames: FrameSet, rng: np.random.Generator, task: str, stride: int,
+         min_patches: float) -> Example | None:
+    """One caption (`task` "caption") or question ("qa") about a random frame; None when the
+    kept tokens show nothing to ask about."""
+    f = int(rng.integers(len(frames.scenes)))
+    side = int(round(frames.features.shape[1] ** 0.5))
+    keep = stratified_keep(rng, side, stride) if stride > 1 else np.arange(side * side)
+    cov = frames.coverage[f][keep]
+    share = cov.sum(axis=0) * stride * stride  # in full-grid patches
+    seen = np.flatnonzero(share >= min_patches)
+    unsure = {frames.scenes[f].objects[k].label for k in np.flatnonzero((share > 0) &
+                                                                         (share < min_patches))}
+    sub = frames2d.sub_scene(frames.scenes[f], seen)
+    if task == "caption":
+        if not len(seen):
+            return None
+        return Example(f, keep, CAPTION_PROMPT, frames2d.caption(sub, share[seen]))
+    qas = [qa for qa in frames2d.frame_qas(sub, rng)
+           if not any(label in qa.question for label in unsure)]
+    if not qas:
+        return None
+    qa = qas[int(rng.integers(len(qas)))]
+    return Example(f, keep, qa.question, qa.answers[0])
+
+
+def batch_inputs(vlm: VLM, examples: Sequence[Example], features: torch.Tensor
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(inputs_embeds [B, L, D], attention_mask [B, L], labels [B, L]), right-padded: the
+    answering prompt (`VLM.chat_prompt`) whose `<image>` placeholder becomes the projector's
+    tokens of the kept patches, then the answer and `<|im_end|>` (the only labelled part)."""
+    model, tokenizer = vlm.model, vlm.tokenizer
+    embed = model.get_input_embeddings()
+    projector = model.model.multi_modal_projector
+    image_id = model.config.image_token_id
+    rows, targets = [], []
+    for ex in examples:
+        prompt = tokenizer(vlm.chat_prompt(ex.question, int(ex.keep is not None)),
+                           add_special_tokens=False)["input_ids"]
+        answer = tokenizer(ex.answer + "<|im_end|>", add_special_tokens=False)["input_ids"]
+        ids = torch.tensor(prompt + answer)
+        pieces = [embed(ids)]
+        n_visual = 0
+        if ex.keep is not None:
+            at = prompt.index(image_id)
+            visual = projector(features[ex.frame, torch.as_tensor(ex.keep)])
+            pieces = [pieces[0][:at], visual, pieces[0][at + 1:]]
+            n_visual = len(visual) - 1
+        rows.append(torch.cat(pieces))
+        label = torch.full((len(ids) + n_visual,), IGNORE)
+        label[len(prompt) + n_visual:] = torch.tensor(answer)
+        targets.append(label)
+    longest = max(len(r) for r in rows)
+    dim = rows[0].shape[-1]
+    x = torch.zeros(len(rows), longest, dim)
+    mask = torch.zeros(len(rows), longest, dtype=torch.long)
+    labels = torch.full((len(rows), longest), IGNORE)
+    for b, (r, t) in enumerate(zip(rows, targets, strict=True)):
+        x[b, : len(r)] = r
+        mask[b, : len(r)] = 1
+        labels[b, : len(t)] = t
+    return x, mask, labels
+
+
+def question_type(question: str) -> str:
+    """colour | counting | existence | spatial, from the ScanQA templates' openings."""
+    if question.startswith("What color"):
+        return "colour"
+    if question.startswith("How many"):
+        return "counting"
+    if question.startswith("Is there"):
+        return "existence"
+    return "spatial"
+
+
+@dataclasses.dataclass(frozen=True)
+class Recipe:
+    """The two-stage schedule: captions only, then questions with some captions and some
+    image-less examples (so that the model without visual tokens is a fair blind baseline)."""
+
+    caption_steps: int
+    qa_steps: int
+    batch_size: int
+    lr: float
+    stride: int
+    min_patches: float
+    caption_share: float
+    blind_share: float
+    instruction_share: float  # questions followed by the answer stage's short-answer line
+    warmup_steps: int = 50
+    grad_clip: float = 1.0
+
+
+def examples(frames: FrameSet, rng: np.random.Generator, recipe: Recipe, stage: int
+             ) -> list[Example]:
+    """One batch of stage 1 (captions) or stage 2 (questions, captions, blind) examples."""
+    out: list[Example] = []
+    while len(out) < recipe.batch_size:
+        task = "caption" if stage == 1 or rng.random() < recipe.caption_share else "qa"
+        ex = draw(frames, rng, task, recipe.stride, recipe.min_patches)
+        if ex is None:
+            continue
+        if task == "qa" and rng.random() < recipe.instruction_share:
+            ex = dataclasses.replace(ex, question=f"{ex.question}\n{SHORT_ANSWER}")
+        if stage == 2 and task == "qa" and rng.random() < recipe.blind_share:
+            ex = dataclasses.replace(ex, keep=None)
+        out.append(ex)
+    return out
+
+
+def train(vlm: VLM, frames: FrameSet, recipe: Recipe, seed: int,
+          progress: Callable[[int, float], None] | None = None) -> list[float]:
+    """AdamW on the projector and the LLM (vision tower frozen), linear warm-up then cosine
+    decay over both stages; returns the per-step losses."""
+    model = vlm.model
+    for name, p in model.named_parameters():
+        p.requires_grad_("vision_tower" not in name)
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(trainable, lr=recipe.lr, weight_decay=0.0)
+    total = recipe.caption_steps + recipe.qa_steps
+
+    def factor(step: int) -> float:
+        warm = min(1.0, (step + 1) / recipe.warmup_steps)
+        return warm * 0.5 * (1 + np.cos(np.pi * min(step, total) / total))
+
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, factor)
+    rng = np.random.default_rng(seed)
+    model.train()
+    losses = []
+    for step in range(total):
+        batch = examples(frames, rng, recipe, 1 if step < recipe.caption_steps else 2)
+        x, mask, labels = batch_inputs(vlm, batch, frames.features)
+        loss = model(inputs_embeds=x, attention_mask=mask, labels=labels).loss
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"non-finite pretraining loss at step {step}")
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(trainable, recipe.grad_clip)
+        opt.step()
+        sched.step()
+        losses.append(loss.item())
+        if progress is not None:
+            progress(step, losses[-1])
+    model.eval()
+    return losses
+
+
+def heldout_questions(frames: FrameSet, n: int, stride: int, min_patches: float, seed: int
+                      ) -> list[Example]:
+    """`n` seeded questions about held-out frames (the same draw as training uses)."""
+    rng = np.random.default_rng(seed)
+    out: list[Example] = []
+    for _ in range(100 * n):
+        if len(out) == n:
+            break
+        ex = draw(frames, rng, "qa", stride, min_patches)
+        if ex is not None:
+            out.append(ex)
+    return out
+
+
+@torch.inference_mode()
+def exact_match(vlm: VLM, frames: FrameSet, questions: Sequence[Example], blind: bool,
+                batch: int = 32) -> dict[str, float]:
+    """EM of greedy answers per question type and overall (`blind`: no visual tokens)."""
+    hits: dict[str, list[bool]] = {"all": []}
+    for start in range(0, len(questions), batch):
+        chunk = questions[start:start + batch]
+        embeds = []
+        for ex in chunk:
+            shown = dataclasses.replace(ex, keep=None if blind else ex.keep, answer="")
+            x, _, _ = batch_inputs(vlm, [shown], frames.features)
+            embeds.append(x[0, :-1])  # the empty answer's <|im_end|> is not part of the prompt
+        for ex, pred in zip(chunk, vlm.generate_from_embeddings(embeds, max_new_tokens=8),
+                            strict=True):
+            hits.setdefault(question_type(ex.question), []).append(pred == ex.answer)
+            hits["all"].append(pred == ex.answer)
+    return {k: round(float(np.mean(v)), 4) for k, v in sorted(hits.items())}

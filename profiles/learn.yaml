@@ -1,0 +1,187 @@
+# The learning profile (issue 17): a tiny LLaVA-OneVision trained on 2D data of its own
+# synthetic rooms, more held-out scenes and questions, a 3D model trained long enough to
+# learn geometry. `benchmarks/learning.py` runs it; the demo profile is params.yaml.
+# The paper's setting is documented beside each value ("paper:").
+
+scenes_root: data/scenes  # a folder of scene folders in the ScanNet export layout
+
+synth:  # procedural rooms for the demo and CI (not used with real ScanNet)
+  seed: 0
+  n_train_scenes: 12
+  n_val_scenes: 8  # held out from every model (the VLM has its own rooms)
+  frames_per_scene: 40
+  color_width: 320  # colour and depth at different resolutions, as in ScanNet
+  color_height: 240
+  depth_width: 160
+  depth_height: 120
+  fov_deg: 65.0  # horizontal field of view of both cameras
+  room_size_min: 4.0  # floor sides, metres
+  room_size_max: 7.0
+  room_height_min: 2.6
+  room_height_max: 3.0
+  objects_min: 4
+  objects_max: 10
+  stack_probability: 0.6  # chance a small object is put on a free table/desk/cabinet
+  camera_height_min: 1.5  # at least 1.5: the tallest stack is 1.45 m
+  camera_height_max: 1.9
+  questions_per_scene: 40  # per format
+  situations_per_scene: 2  # agent positions for SQA3D / MSQA
+  jpeg_quality: 95
+
+sample_frames:
+  count: 16  # paper: 100 context views
+  seed: 0
+  vlm_size: 384  # LLaVA-OneVision SigLIP input, 384 x 384
+  splat_height: 32  # paper: 32 x 32
+  splat_width: 32
+
+make_tiny_vlm:  # the demo's randomly initialised LLaVA-OneVision (paper: LLaVA-OV-7B)
+  seed: 0
+  image_size: 384  # SigLIP so400m input; 384 // 14 = 27 -> the real 27x27 = 729-token grid
+  patch_size: 14
+  vision_hidden: 32  # paper (SigLIP so400m): 1152
+  vision_layers: 2  # paper: 26 (llava-hf drops SigLIP's last layer)
+  vision_heads: 2
+  vision_intermediate: 64
+  text_hidden: 64  # = D of the token store; paper (Qwen2-7B): 3584
+  text_layers: 2
+  text_heads: 4
+  text_kv_heads: 2
+  text_intermediate: 128
+  vocab_size: 600  # BPE target on the QA corpus
+  max_positions: 32768  # 44 x 729 = 32,076 visual tokens + the question
+
+pretrain_tiny_vlm:  # splattalk pretrain-tiny-vlm: 2D captions + questions of its own rooms
+  seed: 1000  # its rooms' stream (ids pre0000_00 ...), disjoint from synth's scenes
+  n_scenes: 160
+  heldout_scenes: 24
+  frames_per_scene: 8
+  caption_steps: 250  # stage 1: "<colour> <label>, ..." captions of the visible objects
+  qa_steps: 1500  # stage 2: frame-level questions, 20% captions, 5% without the image
+  batch_size: 32
+  lr: 2.0e-3
+  stride: 3  # training examples show one real token per 3x3 cell (81 of the 729)
+  min_patches: 2.0
+  caption_share: 0.2
+  blind_share: 0.05
+  instruction_share: 0.5  # questions followed by answer.instructions' short-answer line
+  eval_questions: 400
+  feature_batch: 16
+  threads: 1
+
+extract_tokens:
+  model: models/tiny-llava-ov-2d  # pretrain-tiny-vlm's output
+  revision: null  # pin a commit sha when model is a hub id
+  dtype: auto  # bf16 on CUDA, float32 on CPU
+  batch_size: 16  # paper: 64
+  codec: zstd  # none | zstd | blosc-zstd | blosc-lz4 (docs/tokens.md)
+  level: 1  # 0..22 with zstd (0 = zstd's default, 3); 0..9 with blosc-*
+
+train_ae:  # one autoencoder over the training scenes: D -> C on the unit sphere -> D
+  encoder_dims: [128, 64, 32]  # paper: [2048, 1024, 512, 256] (D -> 2048 ... -> C = 256)
+  decoder_dims: [64, 128]  # paper: [512, 1024, 2048] (C -> 512 ... -> D)
+  lr: 1.0e-3  # paper: 1e-4 (AdamW)
+  weight_decay: 0.01  # paper: torch's AdamW default, 0.01
+  batch_size: 256  # paper: 256 (per rank under torchrun)
+  epochs: 30  # paper: 100
+  frames_per_scene: 20  # paper: 20 random frames per scene (0 = all)
+  heldout_fraction: 0.1  # paper: 90/10 scene split (here seeded, at least one scene)
+  buffer_frames: 8  # frames whose tokens are shuffled together
+  eval_batch_size: 4096
+  read_workers: 2  # zarr reader threads (8 or so on a GPU node)
+  threads: 1  # torch intra-op threads (0 = torch default); paper widths: 0
+  seed: 0
+
+encode_targets:
+  batch_frames: 16  # frames per forward pass
+
+score:  # splattalk score and the evaluate stage (README "Scoring")
+  protocol: leo  # leo | chatscene | scanqa (ScanQA / SQA3D; MSQA always uses LLM-Match)
+  prediction_field: prediction
+  judge: models/tiny-llava-ov-2d  # MSQA LLM-Match judge; MSR3D used GPT-4o
+  judge_revision: null  # pin a commit sha when judge is a hub id
+  judge_dtype: auto
+  judge_max_new_tokens: 16
+
+export_gaussians:  # the model always takes all of a scene's views as context (paper: 100)
+  preview_views: 3  # rows of reports/previews/<scene>.png, uniform over the frames
+  preview_scale: 4  # each 32x32 panel upscaled to 128x128 (nearest neighbour)
+  threads: 1  # torch intra-op threads (0 = torch default); paper/GPU: 0
+
+sampler: entropy  # entropy (paper) | fps | random | density | frames; `dvc exp run -S sampler=fps`
+
+select_tokens:
+  n_blocks: 4  # blocks of 729 tokens = <image> placeholders; paper: 44 (32,076 tokens)
+  order: score  # score (descending, as the paper) | spatial
+  seed: 0
+  chunk: 8192  # Gaussians decoded per forward pass (entropy)
+  fps_height: 7  # fpsample bucket FPS KD-tree height
+  neighbours: 10  # density: mean distance to this many nearest centres
+
+answer:
+  model: models/tiny-llava-ov-2d  # pretrain-tiny-vlm's output
+  revision: null
+  dtype: auto  # bf16 on CUDA, float32 on CPU
+  datasets: [scanqa]
+  split: val
+  files:  # per dataset, inside data/qa, `{split}` filled in (the synth stage's names)
+    scanqa: ["scanqa_{split}.json"]  # real: ScanQA_v1.0_{split}.json
+    sqa3d: ["sqa3d_{split}_questions.json", "sqa3d_{split}_annotations.json"]
+    msqa: ["msqa_{split}.json"]  # real: msqa_scannet_{split}.json
+  instructions:  # text after the question; the released SplatTalk code uses none: {}
+    scanqa: Answer the question using a single word or phrase.
+    sqa3d: Answer the question using a single word or phrase.
+  max_new_tokens: 16
+  batch_size: 8  # questions per generate call
+  use_cache: true  # KV cache (the released code runs without it: very slow at 32k tokens)
+
+lora:  # the optional finetune stage; when disabled it writes data/lora/disabled.json only
+  enabled: false
+  r: 16
+  alpha: 64
+  dropout: 0.05
+  lr: 1.0e-5
+  epochs: 1
+  batch_size: 1
+  weight_decay: 0.0
+  warmup_ratio: 0.03  # linear warm-up over this share of the steps (released train.py)
+  schedule: cosine  # then cosine decay to 0 (train.py), or constant
+  max_grad_norm: 1.0  # gradient clipping as HF Trainer; 0 turns it off
+  split: train
+  seed: 0
+
+train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values beside each
+  steps: 600  # paper: 300001 (the tested SplatTalk checkpoint is ~45k steps)
+  context_views: 4  # paper: 100
+  target_views: 2  # paper: 100
+  lr: 1.0e-3  # paper: 1e-4 (a few dozen steps need a faster schedule)
+  pct_start: 0.05  # paper: 0.001
+  grad_clip: 1.0  # paper: 0.01
+  lpips_net: alex  # paper: vgg; random backbone unless the weights are in TORCH_HOME
+  loss:
+    rgb: 1.0
+    lpips: 0.05
+    code_mse: 1.0
+    code_cosine: 1.0
+  model:
+    backbone: lcnet_050  # paper: tf_efficientnetv2_s.in21k_ft_in1k
+    pretrained: false  # paper: true
+    latent_dim: 16  # paper: 64
+    num_views: 4  # paper: 16
+    num_planes: 32  # paper: 128
+    depth_candidates: 32  # paper: 128
+    cv_channels: [16, 16, 32, 32]  # paper: [64, 128, 256, 384]
+    decoder_channels: [32, 16, 16, 16]  # paper: [256, 128, 64, 64]
+    near: 0.5
+    far: 15.0
+    color_from_pixels: true  # paper (released head): false; colours start grey
+  checkpoint_every: 100  # paper: 100
+  keep_checkpoints: 2  # paper: 3
+  eval_targets: 4
+  threads: 1  # torch intra-op threads (0 = torch default); paper widths: 0
+  seed: 0
+
+ablate:  # splattalk ablate: DVC experiments for the paper's Tables 3 and 4 (reports/ablations.md)
+  samplers: [entropy, fps, random, density, frames]
+  blocks: [1, 44]  # paper Table 4: 729 vs 32,076 tokens; a small scene uses all it has
+  jobs: 1  # experiments at once; each answer stage loads its own model copy
