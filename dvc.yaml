@@ -276,6 +276,7 @@ stages:
       - answer.datasets
       - answer.split
       - answer.files
+      - answer.blind
       - sampler
       - select_tokens.n_blocks
       - lora.enabled

@@ -114,6 +114,7 @@ answer:
   max_new_tokens: 16
   batch_size: 8  # questions per generate call
   use_cache: true  # KV cache (the released code runs without it: very slow at 32k tokens)
+  blind: true  # also answer with no visual tokens (<dataset>.blind.jsonl): the blind row
 
 lora:  # the optional finetune stage; when disabled it writes data/lora/disabled.json only
   enabled: false

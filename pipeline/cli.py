@@ -510,6 +510,7 @@ def evaluate_command(
         metrics,
         tables,
         device=device,
+        blind=answer_params.blind,
     )
 
 

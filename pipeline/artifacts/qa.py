@@ -259,3 +259,9 @@ def read_dataset(
             raise InputError(qa_dir, "sqa3d needs two files: questions, then annotations")
         return read_sqa3d(*paths)
     return {"scanqa": read_scanqa, "msqa": read_msqa}[dataset](paths[0])
+
+
+def answers_name(dataset: str, blind: bool) -> str:
+    """The answers file stem: `<dataset>`, or `<dataset>.blind` for the blind baseline (the
+    same VLM asked with no visual tokens)."""
+    return f"{dataset}.blind" if blind else dataset

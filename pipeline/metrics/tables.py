@@ -91,10 +91,14 @@ def _paper_rows(table: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
     return [(f"{row['label']} (paper)", row) for row in table["rows"]]
 
 
-def render(results: dict[str, dict[str, Any]], settings: RunSettings, split: str) -> str:
-    """reports/tables.md: Table 1 and Table 2 with our row first, then the paper's rows."""
+def render(results: dict[str, dict[str, Any]], settings: RunSettings, split: str,
+           blind: dict[str, dict[str, Any]] | None = None) -> str:
+    """reports/tables.md: Table 1 and Table 2 with our row first (then, when given, the same
+    model's blind row: no visual tokens), then the paper's rows."""
     paper = paper_results()
-    ours = (run_label(settings, results), results)
+    ours = [(run_label(settings, results), results)]
+    if blind:
+        ours.append((f"**this run, blind**: no visual tokens, `{settings.model}`", blind))
     protocols = ", ".join(f"{d} {m['protocol']}" for d, m in results.items())
     counts = ", ".join(f"{d} n = {m['n']}" for d, m in results.items())
     parts = [
@@ -106,13 +110,13 @@ def render(results: dict[str, dict[str, Any]], settings: RunSettings, split: str
         "",
         "## Table 1: ScanQA and SQA3D",
         "",
-        markdown_table(TABLE1, [ours, *_paper_rows(paper["table1"])]),
+        markdown_table(TABLE1, [*ours, *_paper_rows(paper["table1"])]),
         "",
         paper["table1"]["note"].strip(),
         "",
         "## Table 2: MSR3D (LLM-Match)",
         "",
-        markdown_table(TABLE2, [ours, *_paper_rows(paper["table2"])]),
+        markdown_table(TABLE2, [*ours, *_paper_rows(paper["table2"])]),
         "",
         paper["table2"]["note"].strip(),
         "",

@@ -9,7 +9,8 @@ Resumable: answers are appended to a hidden part file headed by the run's finger
 a rerun after a crash skips the questions already answered; the finished file is renamed
 into place and stamped (`.<dataset>.fingerprint`). Under `torchrun`, rank r of W answers the
 scenes sorted(scenes)[r::W]; the ranks wait for each other and rank 0 merges the parts in
-question-file order.
+question-file order. With `answer.blind` every question is also answered with no visual
+tokens at all, into `<dataset>.blind.jsonl`: the blind baseline of the same model.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import dataclasses
 import json
 from pathlib import Path
 
-from pipeline.artifacts.qa import Question, read_dataset
+from pipeline.artifacts.qa import Question, answers_name, read_dataset
 from pipeline.core.atomic import atomic_path, output_root
 from pipeline.core.distributed import Shard, barrier, process_group
 from pipeline.core.fingerprint import file_sha256, fingerprint, is_done, read_stamp, write_sidecar
@@ -133,10 +134,14 @@ def run(
     answerer: Answerer | None = None
     written, count, skipped = [], 0, 0
     with process_group(device) as (_, _, torch_device), output_root(out):
-        for dataset, questions in datasets.items():
+        runs = [(d, blind) for d in datasets for blind in (False, True)[: 1 + params.blind]]
+        for dataset, blind in runs:
+            questions = datasets[dataset]
+            name = answers_name(dataset, blind)
             scenes = sorted({q.scene_id for q in questions})
-            expected = fingerprint(identity, dataset, inputs_identity(scenes, inputs))
-            if is_done(out / f"{dataset}.jsonl", expected):
+            seen = None if blind else inputs_identity(scenes, inputs)
+            expected = fingerprint(identity, name, seen)
+            if is_done(out / f"{name}.jsonl", expected):
                 skipped += 1
                 continue
             mine = set(scenes[shard.rank :: shard.world])
@@ -145,11 +150,12 @@ def run(
             for scene in sorted(mine):
                 answerer.sources.check(scene)
             todo = [q for q in questions if q.scene_id in mine]
-            _answer_part(answerer, dataset, todo, _part_path(out, dataset, shard), expected)
+            runner = dataclasses.replace(answerer, blind=blind)
+            _answer_part(runner, dataset, todo, _part_path(out, name, shard), expected)
             count += len(todo)
             barrier()
             if shard.rank == 0:
-                written.append(_merge(out, dataset, questions, shard.world, expected))
+                written.append(_merge(out, name, questions, shard.world, expected))
             barrier()
     timer.summary(count, f"{len(written)} answer files written, {skipped} up to date -> {out}")
     return written

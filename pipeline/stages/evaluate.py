@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.artifacts.gaussians import read_metadata
-from pipeline.artifacts.qa import Benchmarks
+from pipeline.artifacts.qa import Benchmarks, answers_name
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
 from pipeline.core.params import check
@@ -62,16 +62,21 @@ def run(
     metrics_out: Path,
     tables_out: Path,
     device: str = "auto",
+    blind: bool = False,
 ) -> dict[str, dict[str, Any]]:
-    """Score each of `benchmarks.datasets`; write `metrics_out/<dataset>.json` and `tables_out`."""
+    """Score each of `benchmarks.datasets` (and, with `blind`, its `<dataset>.blind.jsonl`
+    answers); write `metrics_out/<name>.json` and `tables_out`."""
     check(params, "score params")
     timer = StageTimer("evaluate", "questions")
     judge = score.lazy_judge(params, device)
     results: dict[str, dict[str, Any]] = {}
-    for dataset in benchmarks.datasets:
-        predictions = Path(answers_dir) / f"{dataset}.jsonl"
+    for dataset, no_tokens in [(d, b) for d in benchmarks.datasets for b in (False, True)[
+            : 1 + blind]]:
+        name = answers_name(dataset, no_tokens)
+        predictions = Path(answers_dir) / f"{name}.jsonl"
         annotations = benchmarks.annotations(dataset, qa_dir)
-        blocks = visual_blocks(selected_dir, answered_scenes(predictions))
+        scenes = answered_scenes(predictions)
+        blocks = 0.0 if no_tokens else visual_blocks(selected_dir, scenes)
         metrics = score.score(
             dataset,
             predictions,
@@ -81,13 +86,15 @@ def run(
             judge=judge if dataset == "msqa" else None,
             judge_name=params.judge,
         )
-        results[dataset] = metrics | {"visual_blocks": blocks}
-        console.print(f"evaluate: {dataset}: {score.summary(metrics)}", highlight=False)
+        results[name] = metrics | {"visual_blocks": blocks}
+        console.print(f"evaluate: {name}: {score.summary(metrics)}", highlight=False)
     with atomic_path(metrics_out) as tmp:
         tmp.mkdir()
-        for dataset, metrics in results.items():
-            score.write_metrics(metrics, tmp / f"{dataset}.json")
+        for name, metrics in results.items():
+            score.write_metrics(metrics, tmp / f"{name}.json")
+    ours = {d: results[d] for d in benchmarks.datasets}
+    no_tokens = {d: results[answers_name(d, True)] for d in benchmarks.datasets} if blind else {}
     with atomic_path(tables_out) as tmp:
-        tmp.write_text(tables.render(results, settings, benchmarks.split))
+        tmp.write_text(tables.render(ours, settings, benchmarks.split, blind=no_tokens))
     timer.summary(sum(m["n"] for m in results.values()), extra=f"-> {metrics_out}, {tables_out}")
     return results

@@ -47,6 +47,7 @@ class AnswerParams:
     max_new_tokens: int = param(16, ge=1)
     batch_size: int = param(8, ge=1)  # questions per generate call (prompts of one scene)
     use_cache: bool = True  # the released code runs without (very slow at 32k tokens)
+    blind: bool = False  # also answer with no visual tokens: <dataset>.blind.jsonl (baseline)
 
     @property
     def benchmarks(self) -> Benchmarks:
@@ -60,6 +61,7 @@ class Answerer:
     vlm: VLM
     sources: VisualSources
     params: AnswerParams
+    blind: bool = False  # no visual tokens: the prompt has no <image> placeholder at all
 
     def answer(self, dataset: str, questions: Sequence[Question]) -> Iterator[dict[str, Any]]:
         """Answer records, scene by scene, `batch_size` questions per generate call."""
@@ -68,14 +70,14 @@ class Answerer:
             by_scene.setdefault(q.scene_id, []).append(q)
         instruction = self.params.instructions.get(dataset, "")
         for scene, group in by_scene.items():
-            blocks = self.sources.blocks(scene, self.vlm.device)
+            blocks = [] if self.blind else self.sources.blocks(scene, self.vlm.device)
             prefix = None
             for start in range(0, len(group), self.params.batch_size):
                 batch = group[start : start + self.params.batch_size]
                 embeds = [
                     question_embeddings(self.vlm, user_text(q, instruction), blocks) for q in batch
                 ]
-                if prefix is None and self.params.use_cache:
+                if prefix is None and self.params.use_cache and blocks:
                     # The scene's prompt up to its last visual block is prefilled once.
                     prefix = self.vlm.prefill(embeds[0][: self.vlm.visual_prefix_length(blocks)])
                 texts = self.vlm.generate_from_embeddings(

@@ -97,3 +97,26 @@ def test_a_scene_without_gaussians_is_a_clear_error(
         inputs = dataclasses.replace(art.inputs, gaussians=gaussians)
         answer.run(_params(tiny_dir, datasets=["scanqa"]), qa_dir, inputs, out)
     assert not (out / "scanqa.jsonl").exists()
+
+
+def test_blind_answers_are_the_model_without_visual_tokens(
+    tiny_dir: Path, qa_dir: Path, artifacts, tmp_path: Path
+):
+    """`answer.blind`: `<dataset>.blind.jsonl` holds what the VLM says to the bare question
+    (no `<image>` in the prompt), asked here one by one through `VLM.generate`."""
+    from pipeline.vlm.answerer import SHORT_ANSWER
+    from pipeline.vlm.model import VLM
+
+    out = tmp_path / "answers"
+    params = dataclasses.replace(_params(tiny_dir, datasets=["scanqa"], blind=True),
+                                 max_new_tokens=6)
+    written = _run(params, qa_dir, artifacts, out)
+    assert sorted(p.name for p in written) == ["scanqa.blind.jsonl", "scanqa.jsonl"]
+    vlm = VLM.load(str(tiny_dir))
+    questions = read_dataset("scanqa", qa_dir, "val")
+    blind = _lines(out / "scanqa.blind.jsonl")
+    assert [line["question_id"] for line in blind] == [q.question_id for q in questions]
+    for line, q in list(zip(blind, questions, strict=True))[:4]:
+        prompt = vlm.chat_prompt(f"{q.text}\n{SHORT_ANSWER}", 0)
+        assert line["prediction"] == vlm.generate(prompt, max_new_tokens=6)
+    assert _run(params, qa_dir, artifacts, out) == []

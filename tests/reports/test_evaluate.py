@@ -58,7 +58,7 @@ def workspace(fixtures: Path, tmp_path: Path) -> Path:
     return tmp_path
 
 
-def run(root: Path, datasets=("sqa3d",)):
+def run(root: Path, datasets=("sqa3d",), blind: bool = False):
     return evaluate.run(
         ScoreParams(),
         Benchmarks(tuple(datasets), split="test", files=FILES),
@@ -69,6 +69,7 @@ def run(root: Path, datasets=("sqa3d",)):
         root / "reports" / "metrics",
         root / "reports" / "tables.md",
         device="cpu",
+        blind=blind,
     )
 
 
@@ -86,6 +87,21 @@ def test_metrics_files_and_the_paper_layout(workspace: Path):
     assert (
         "| SplatTalk (zero-shot) (paper) | 19.6 | 60.3 | 44.0 | 35.8 | 35.5 | 61.8 | 41.8 |" in text
     )
+
+
+def test_the_blind_answers_get_their_metrics_and_the_row_beside_ours(workspace: Path):
+    """Blind answers "no" (right for 1 of 5 under leo): 20.0 EM@1, next to our 40.0."""
+    lines = (workspace / "answers" / "sqa3d.jsonl").read_text().splitlines()
+    blind = [json.dumps({**json.loads(x), "prediction": "no"}) for x in lines]
+    (workspace / "answers" / "sqa3d.blind.jsonl").write_text("\n".join(blind) + "\n")
+    run(workspace, blind=True)
+    metrics = json.loads((workspace / "reports/metrics/sqa3d.blind.json").read_text())
+    assert (metrics["EM@1"], metrics["n"], metrics["visual_blocks"]) == (20.0, 5, 0.0)
+    rows = [x for x in (workspace / "reports/tables.md").read_text().splitlines()
+            if x.startswith("| **this run")]
+    assert len(rows) == 4  # ours, then blind, in each table
+    assert rows[1].startswith("| **this run, blind**: no visual tokens, `tiny`")
+    assert rows[1].endswith("| – | – | – | – | – | 20.0 | 40.0 |")  # EM-R: "pia-no" holds "no"
 
 
 def test_a_missing_answers_file_is_an_error_and_writes_nothing(workspace: Path):

@@ -54,7 +54,8 @@ def test_sub_scene_renumbers_and_keeps_present_supports(room):
     assert sub.objects[1].on_top_of == 0 and sub.objects[1].label == top.label
     alone = frames2d.sub_scene(scene, np.array([top.id]))
     assert alone.objects[0].on_top_of is None
-    answers = {qa.question: qa.answers[0] for qa in frames2d.frame_qas(sub, np.random.default_rng(0))}
+    qas = frames2d.frame_qas(sub, np.random.default_rng(0))
+    answers = {qa.question: qa.answers[0] for qa in qas}
     support = scene.objects[top.on_top_of]
     assert answers[f"What is on top of the {support.label}?"] == top.label
 

@@ -1,0 +1,216 @@
+"""Does the pipeline learn? Held-out EM@1 per ScanQA question type for blind, majority,
+the 2D `frames` baseline and SplatTalk zero-shot (entropy / fps / random / density, 1 vs all
+blocks), and the 3D model's depth abs-rel and PSNR on held-out views against baselines.
+
+Runs the real stages (`python -m pipeline.cli ...`) on the learning profile into `--work`;
+each stage skips what is already done, so a second run reuses the cached stages. The tiny
+VLM comes from `--vlm` (a `pretrain-tiny-vlm` output) or is trained here when missing.
+
+    python benchmarks/learning.py                                # profiles/learn.yaml
+    python benchmarks/learning.py --vlm models/tiny-llava-ov-2d  # reuse a trained VLM
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+from pipeline.artifacts.qa import read_dataset
+from pipeline.artifacts.scannet import read_split
+from pipeline.freesplat.data import context_indices, load_scene
+from pipeline.freesplat.losses import psnr
+from pipeline.freesplat.model import FreeSplat, load_model
+from pipeline.freesplat.render import render
+from pipeline.metrics.cleaning import clean_answer
+from pipeline.metrics.matching import refined_match
+from pipeline.vlm.pretrain import question_type
+
+SAMPLERS = ("entropy", "fps", "random", "density")
+ALL_BLOCKS = 44  # the paper's 32,076 tokens; a scene with fewer Gaussians gives all it has
+TYPES = ("colour", "counting", "existence", "spatial", "all")
+
+
+def stage(*args: str) -> None:
+    """One pipeline command, as `splattalk` runs it; a failure stops the benchmark."""
+    print("$ splattalk", " ".join(args), flush=True)
+    subprocess.run([sys.executable, "-m", "pipeline.cli", *args], check=True)
+
+
+def variant(profile: dict, work: Path, name: str, sampler: str, n_blocks: int,
+            blind: bool = False) -> Path:
+    """A params file: the profile with this sampler and block count (and `answer.blind`)."""
+    params = json.loads(json.dumps(profile))
+    params["sampler"] = sampler
+    params["select_tokens"]["n_blocks"] = n_blocks
+    params["answer"]["blind"] = blind
+    path = work / "params" / f"{name}.yaml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(params, sort_keys=False))
+    return path
+
+
+def em_by_type(records: list[tuple[str, str, list[str]]]) -> dict[str, float]:
+    """EM@1 (LEO cleaning, exact match with any answer) per question type and overall."""
+    hits: dict[str, list[bool]] = collections.defaultdict(list)
+    for question, prediction, answers in records:
+        ok = refined_match(clean_answer(prediction), [clean_answer(a) for a in answers])[0]
+        hits[question_type(question)].append(ok)
+        hits["all"].append(ok)
+    return {t: round(100 * float(np.mean(hits[t])), 1) if hits[t] else float("nan") for t in TYPES}
+
+
+def answers_em(path: Path) -> dict[str, float]:
+    lines = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return em_by_type([(x["question"], x["prediction"], x["answers"]) for x in lines])
+
+
+def majority_em(qa: Path, split: str) -> dict[str, float]:
+    """Per question type, the commonest first answer of the training split's questions."""
+    common: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
+    for q in read_dataset("scanqa", qa, "train", {}):
+        common[question_type(q.text)][q.answers[0]] += 1
+    records = []
+    for q in read_dataset("scanqa", qa, split, {}):
+        guess = common[question_type(q.text)].most_common(1)
+        records.append((q.text, guess[0][0] if guess else "", list(q.answers)))
+    return em_by_type(records)
+
+
+@torch.no_grad()
+def geometry(views: Path, targets: Path, splat: Path, scenes: list[str], train_scenes: list[str],
+             context_views: int) -> dict[str, dict[str, float]]:
+    """Depth abs-rel and PSNR on the non-context views of held-out scenes: trained model,
+    the same architecture untrained (its seed-0 initialisation), a constant depth (the
+    training scenes' median) and a constant colour (their mean)."""
+    trained = load_model(splat).eval()
+    torch.manual_seed(0)
+    untrained = FreeSplat(trained.cfg).eval()
+    depths, colours = [], []
+    for scene_id in train_scenes:
+        s = load_scene(views / f"{scene_id}.zarr", targets / f"{scene_id}.zarr")
+        depths.append(s.depth[s.depth > 0].numpy())
+        colours.append(s.rgb.mean(dim=(0, 2, 3)))
+    c = float(np.median(np.concatenate(depths)))
+    train_rgb = torch.stack(colours).mean(0)
+    rows: dict[str, dict[str, list[float]]] = collections.defaultdict(
+        lambda: {"abs_rel": [], "psnr": []})
+    for scene_id in scenes:
+        s = load_scene(views / f"{scene_id}.zarr", targets / f"{scene_id}.zarr")
+        n = s.rgb.shape[0]
+        ctx = torch.from_numpy(context_indices(n, context_views, 0))
+        tgt = torch.tensor([i for i in range(n) if i not in set(ctx.tolist())])
+        gt_rgb = s.rgb[tgt].permute(0, 2, 3, 1)
+        gt = s.depth[tgt]
+        valid = gt > 0
+        for name, model in (("trained", trained), ("untrained", untrained)):
+            gaussians, _ = model(s.rgb[ctx], s.K[ctx], s.c2w[ctx])
+            out = render(gaussians, s.c2w[tgt], s.K[tgt], tuple(s.rgb.shape[-2:]))
+            rows[name]["abs_rel"].append(float(((out.depth - gt).abs() / gt)[valid].mean()))
+            rows[name]["psnr"].append(psnr(float(((out.rgb - gt_rgb) ** 2).mean())))
+        rows["constant"]["abs_rel"].append(float(((c - gt).abs() / gt)[valid].mean()))
+        rows["constant"]["psnr"].append(psnr(float(((train_rgb - gt_rgb) ** 2).mean())))
+    return {k: {m: round(float(np.mean(v)), 4) for m, v in r.items()} for k, r in rows.items()}
+
+
+def table(rows: dict[str, dict[str, float]], n_questions: int, n_scenes: int) -> str:
+    head = (f"| held-out EM@1 ({n_questions} ScanQA-format questions, {n_scenes} val scenes) "
+            "| colour | counting | existence | spatial | overall |\n|---|---|---|---|---|---|\n")
+    return head + "".join(f"| {name} | " + " | ".join(f"{r[t]:.1f}" for t in TYPES) + " |\n"
+                          for name, r in rows.items())
+
+
+def geometry_table(geo: dict[str, dict[str, float]]) -> str:
+    names = {"trained": "train-splat model", "untrained": "same model, untrained",
+             "constant": "constant depth (train median) / mean colour"}
+    return ("| held-out non-context views | depth abs-rel | PSNR dB |\n|---|---|---|\n"
+            + "".join(f"| {names[k]} | {v['abs_rel']:.3f} | {v['psnr']:.2f} |\n"
+                      for k, v in geo.items()))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--params", type=Path, default=Path("profiles/learn.yaml"))
+    ap.add_argument("--work", type=Path, default=Path("benchmarks/out/learning"))
+    ap.add_argument("--vlm", type=Path, default=None, help="a trained tiny VLM (else trained)")
+    ap.add_argument("--out", type=Path, default=None, help="write the tables (markdown) here")
+    args = ap.parse_args()
+    t0 = time.time()
+    w, p = args.work, str(args.params)
+    profile = yaml.safe_load(args.params.read_text())
+    vlm = args.vlm or w / "models" / "tiny-llava-ov-2d"
+    if not (vlm / "config.json").is_file():
+        stage("pretrain-tiny-vlm", "--params", p, "--out", str(vlm),
+              "--metrics", str(w / "reports" / "pretrain_tiny_vlm.json"))
+    profile["extract_tokens"]["model"] = profile["answer"]["model"] = str(vlm)
+    base = variant(profile, w, "base", "entropy", profile["select_tokens"]["n_blocks"])
+    b = str(base)
+    if not (w / "splits" / "scannetv2_val.txt").is_file():
+        stage("synth", "--params", b, "--scenes-out", str(w / "scenes"), "--qa-out",
+              str(w / "qa"), "--splits-out", str(w / "splits"))
+    stage("sample-frames", "--params", b, "--scenes-root", str(w / "scenes"), "--out",
+          str(w / "views"))
+    stage("extract-tokens", "--params", b, "--views", str(w / "views"), "--out",
+          str(w / "tokens"), "--model", str(vlm))
+    train_ids = read_split(w / "splits" / "scannetv2_train.txt")
+    val_ids = read_split(w / "splits" / "scannetv2_val.txt")
+    if not (w / "ae" / "config.json").is_file():
+        stage("train-ae", "--params", b, "--tokens", str(w / "tokens"), "--split",
+              str(w / "splits" / "scannetv2_train.txt"), "--out", str(w / "ae"), "--live",
+              str(w / "reports" / "train_ae"))
+    stage("encode-targets", "--params", b, "--tokens", str(w / "tokens"), "--ae", str(w / "ae"),
+          "--out", str(w / "targets"))
+    train_views = w / "views_train"  # train-splat trains on every store here: train scenes
+    train_views.mkdir(parents=True, exist_ok=True)
+    for s in train_ids:
+        link = train_views / f"{s}.zarr"
+        if not link.exists():
+            link.symlink_to((w / "views" / f"{s}.zarr").resolve())
+    if not (w / "splat" / "config.json").is_file():
+        stage("train-splat", "--params", b, "--views", str(train_views), "--targets",
+              str(w / "targets"), "--out", str(w / "splat"), "--checkpoints",
+              str(w / "splat_checkpoints"), "--metrics", str(w / "reports" / "train_splat.json"),
+              "--live", str(w / "reports" / "train_splat"))
+    stage("export-gaussians", "--params", b, "--views", str(w / "views"), "--splat",
+          str(w / "splat"), "--out", str(w / "gaussians"), "--previews", str(w / "previews"))
+    rows = {"majority answer per type (train split)": majority_em(w / "qa", "val")}
+    n_blocks = profile["select_tokens"]["n_blocks"]
+    runs = [("frames", n_blocks, f"2D baseline: frames ({n_blocks} frames x 729 tokens)")]
+    runs += [(s, n_blocks, f"SplatTalk zero-shot, {s}, {n_blocks} blocks") for s in SAMPLERS]
+    runs += [("entropy", 1, "SplatTalk zero-shot, entropy, 1 block"),
+             ("entropy", ALL_BLOCKS, "SplatTalk zero-shot, entropy, all blocks")]
+    for sampler, blocks, name in runs:
+        key = f"{sampler}_{blocks}"
+        first = sampler == "frames"  # its answer stage also answers blind (answer.blind)
+        params = str(variant(profile, w, key, sampler, blocks, blind=first))
+        stage("select-tokens", "--params", params, "--gaussians", str(w / "gaussians"),
+              "--tokens", str(w / "tokens"), "--ae", str(w / "ae"), "--out",
+              str(w / "selected" / key))
+        stage("answer", "--params", params, "--qa", str(w / "qa"), "--selected",
+              str(w / "selected" / key), "--gaussians", str(w / "gaussians"), "--ae",
+              str(w / "ae"), "--tokens", str(w / "tokens"), "--lora", str(w / "lora"), "--out",
+              str(w / "answers" / key))
+        if first:
+            rows["blind: the same VLM, no visual tokens"] = answers_em(
+                w / "answers" / key / "scanqa.blind.jsonl")
+        rows[name] = answers_em(w / "answers" / key / "scanqa.jsonl")
+    geo = geometry(w / "views", w / "targets", w / "splat", val_ids, train_ids,
+                   profile["train_splat"]["context_views"])
+    n_q = len(read_dataset("scanqa", w / "qa", "val", {}))
+    text = (table(rows, n_q, len(val_ids)) + "\n" + geometry_table(geo)
+            + f"\n{time.time() - t0:.0f} s (this run, reusing what `--work` already held)\n")
+    print(text)
+    if args.out:
+        args.out.write_text(text)
+
+
+if __name__ == "__main__":
+    main()
