@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from pipeline.core.atomic import atomic_path
+from pipeline.core.errors import InputError
 from pipeline.core.params import check, param, seed_param
 from pipeline.core.progress import StageTimer, console, track
 from pipeline.core.torch_setup import seed_everything, set_torch_threads
@@ -55,6 +56,7 @@ class PretrainTinyVLMParams:
     caption_share: float = param(0.2, ge=0, le=1)
     blind_share: float = param(0.05, ge=0, le=1)
     instruction_share: float = param(0.5, ge=0, le=1)  # + "Answer the question using a ..."
+    vision_layers_trained: int = param(0, ge=0)  # the tower's last layers that train (0: frozen)
     eval_questions: int = param(400, ge=1)
     feature_batch: int = param(16, ge=1)
     threads: int = param(1, ge=0)
@@ -102,9 +104,10 @@ def corpus(rendered: Rendered) -> list[str]:
     return texts
 
 
-def features(vlm: VLM, rgb: np.ndarray, batch: int) -> torch.Tensor:
-    """Frozen vision-tower features [n, 729, vision width], float32."""
-    rows = [vlm.vision_features(np.ascontiguousarray(rgb[i:i + batch])).float()
+def features(vlm: VLM, rgb: np.ndarray, batch: int, before: int = 0) -> torch.Tensor:
+    """Frozen vision-tower features [n, 729, vision width], float32: the projector's input,
+    or the input of the last `before` (trainable) layers."""
+    rows = [vlm.vision_features(np.ascontiguousarray(rgb[i:i + batch]), before).float()
             for i in range(0, len(rgb), batch)]
     return torch.cat(rows)
 
@@ -114,6 +117,9 @@ def run(params: PretrainTinyVLMParams, widths: TinyVLMParams, synth: SynthParams
     """Render, build, train, evaluate; write the model to `out` and metrics to `metrics`."""
     check(params, "pretrain_tiny_vlm params")
     check(widths, "make_tiny_vlm params")
+    if params.vision_layers_trained > widths.vision_layers:
+        raise InputError("pretrain_tiny_vlm params", f"vision_layers_trained "
+                         f"{params.vision_layers_trained} > vision_layers {widths.vision_layers}")
     timer = StageTimer("pretrain-tiny-vlm", "steps")
     set_torch_threads(params.threads)
     seed_everything(params.seed)
@@ -124,10 +130,11 @@ def run(params: PretrainTinyVLMParams, widths: TinyVLMParams, synth: SynthParams
     model, processor = build(widths, corpus(train))
     vlm = VLM(model, processor.tokenizer, Normalisation.from_processor(processor.image_processor),
               name=str(out))
+    tail = params.vision_layers_trained
     train_set = pretrain.FrameSet(train.scenes, train.coverage,
-                                  features(vlm, train.rgb, params.feature_batch))
+                                  features(vlm, train.rgb, params.feature_batch, tail), tail)
     held_set = pretrain.FrameSet(held.scenes, held.coverage,
-                                 features(vlm, held.rgb, params.feature_batch))
+                                 features(vlm, held.rgb, params.feature_batch, tail), tail)
     recipe = pretrain.Recipe(params.caption_steps, params.qa_steps, params.batch_size, params.lr,
                              params.stride, params.min_patches, params.caption_share,
                              params.blind_share, params.instruction_share)

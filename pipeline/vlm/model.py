@@ -154,14 +154,17 @@ class VLM:
         return self.model.model.multi_modal_projector(self.vision_features(rgb))
 
     @torch.inference_mode()
-    def vision_features(self, rgb: torch.Tensor | np.ndarray) -> torch.Tensor:
+    def vision_features(self, rgb: torch.Tensor | np.ndarray, before: int = 0) -> torch.Tensor:
         """The projector's input for uint8 [n, S, S, 3]: the vision tower's hidden state at
-        `vision_feature_layer` after the select strategy, [n, 729, vision width]."""
+        `vision_feature_layer` after the select strategy, [n, 729, vision width]; with
+        `before` = k > 0 the hidden state k encoder layers earlier (an int layer only)."""
         pixels = self.normalise(rgb)
         out = self.model.model.vision_tower(pixels, output_hidden_states=True, return_dict=True)
         layer = self.vision_feature_layer
         if isinstance(layer, int):
-            feats = out.hidden_states[layer]
+            feats = out.hidden_states[layer - before]
+        elif before:
+            raise ValueError("`before` needs a single vision_feature_layer")
         else:
             feats = torch.cat([out.hidden_states[k] for k in layer], dim=-1)
         return feats[:, 1:] if self.select_strategy == "default" else feats

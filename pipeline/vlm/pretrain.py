@@ -42,6 +42,23 @@ class FrameSet:
     scenes: list[Scene]  # one per frame (shared objects)
     coverage: list[np.ndarray]
     features: torch.Tensor  # [n_frames, 729, vision_hidden], float32
+    tail: int = 0  # features are the input of the tower's last `tail` layers (which train)
+
+
+def tail_layers(model, tail: int) -> list[torch.nn.Module]:
+    """The vision tower's encoder layers that end at `vision_feature_layer` (-1: the last)."""
+    layers = list(model.model.vision_tower.encoder.layers)
+    end = len(layers) + 1 + model.config.vision_feature_layer  # hidden_states[k]: after k
+    return layers[end - tail:end] if tail else []
+
+
+def frame_features(model, frames: FrameSet, rows: Sequence[int]) -> dict[int, torch.Tensor]:
+    """The projector's input [729, width] of frames `rows`, through the trainable tail."""
+    unique = sorted(set(rows))
+    h = frames.features[torch.as_tensor(unique)]
+    for layer in tail_layers(model, frames.tail):
+        h = layer(h, None)
+    return dict(zip(unique, h, strict=True))
 
 
 def stratified_keep(rng: np.random.Generator, side: int, stride: int) -> np.ndarray:
@@ -77,7 +94,7 @@ def draw(frames: FrameSet, rng: np.random.Generator, task: str, stride: int,
     return Example(f, keep, qa.question, qa.answers[0])
 
 
-def batch_inputs(vlm: VLM, examples: Sequence[Example], features: torch.Tensor
+def batch_inputs(vlm: VLM, examples: Sequence[Example], frames: FrameSet
                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(inputs_embeds [B, L, D], attention_mask [B, L], labels [B, L]), right-padded: the
     answering prompt (`VLM.chat_prompt`) whose `<image>` placeholder becomes the projector's
@@ -86,6 +103,8 @@ def batch_inputs(vlm: VLM, examples: Sequence[Example], features: torch.Tensor
     embed = model.get_input_embeddings()
     projector = model.model.multi_modal_projector
     image_id = model.config.image_token_id
+    shown = [ex.frame for ex in examples if ex.keep is not None]
+    features = frame_features(model, frames, shown) if shown else {}
     rows, targets = [], []
     for ex in examples:
         prompt = tokenizer(vlm.chat_prompt(ex.question, int(ex.keep is not None)),
@@ -96,7 +115,7 @@ def batch_inputs(vlm: VLM, examples: Sequence[Example], features: torch.Tensor
         n_visual = 0
         if ex.keep is not None:
             at = prompt.index(image_id)
-            visual = projector(features[ex.frame, torch.as_tensor(ex.keep)])
+            visual = projector(features[ex.frame][torch.as_tensor(ex.keep)])
             pieces = [pieces[0][:at], visual, pieces[0][at + 1:]]
             n_visual = len(visual) - 1
         rows.append(torch.cat(pieces))
@@ -168,6 +187,8 @@ def train(vlm: VLM, frames: FrameSet, recipe: Recipe, seed: int,
     model = vlm.model
     for name, p in model.named_parameters():
         p.requires_grad_("vision_tower" not in name)
+    for layer in tail_layers(model, frames.tail):
+        layer.requires_grad_(True)
     trainable = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(trainable, lr=recipe.lr, weight_decay=0.0)
     total = recipe.caption_steps + recipe.qa_steps
@@ -182,7 +203,7 @@ def train(vlm: VLM, frames: FrameSet, recipe: Recipe, seed: int,
     losses = []
     for step in range(total):
         batch = examples(frames, rng, recipe, 1 if step < recipe.caption_steps else 2)
-        x, mask, labels = batch_inputs(vlm, batch, frames.features)
+        x, mask, labels = batch_inputs(vlm, batch, frames)
         loss = model(inputs_embeds=x, attention_mask=mask, labels=labels).loss
         if not torch.isfinite(loss):
             raise FloatingPointError(f"non-finite pretraining loss at step {step}")
@@ -222,7 +243,7 @@ def exact_match(vlm: VLM, frames: FrameSet, questions: Sequence[Example], blind:
         embeds = []
         for ex in chunk:
             shown = dataclasses.replace(ex, keep=None if blind else ex.keep, answer="")
-            x, _, _ = batch_inputs(vlm, [shown], frames.features)
+            x, _, _ = batch_inputs(vlm, [shown], frames)
             embeds.append(x[0, :-1])  # the empty answer's <|im_end|> is not part of the prompt
         for ex, pred in zip(chunk, vlm.generate_from_embeddings(embeds, max_new_tokens=8),
                             strict=True):

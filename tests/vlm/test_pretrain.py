@@ -74,7 +74,7 @@ def test_batch_matches_prompt_embeddings_and_labels_only_the_answer(tiny_dir):
     keep = pretrain.stratified_keep(np.random.default_rng(1), 27, 3)
     examples = [pretrain.Example(1, keep, "What color is the table?", "brown"),
                 pretrain.Example(0, None, "How many pillows are on the bed?", "two")]
-    x, mask, labels = pretrain.batch_inputs(vlm, examples, feats)
+    x, mask, labels = pretrain.batch_inputs(vlm, examples, pretrain.FrameSet([], [], feats))
     with torch.no_grad():
         visual = vlm.model.model.multi_modal_projector(feats[1, torch.as_tensor(keep)])
         ref = vlm.prompt_embeddings(vlm.chat_prompt("What color is the table?", 1) + "brown",
@@ -86,3 +86,15 @@ def test_batch_matches_prompt_embeddings_and_labels_only_the_answer(tiny_dir):
     assert int(mask[0].sum()) == n + 1  # the prompt, "brown", then <|im_end|>
     blind = vlm.prompt_embeddings(vlm.chat_prompt("How many pillows are on the bed?", 0), [])
     torch.testing.assert_close(x[1, : len(blind)], blind)
+
+
+def test_the_trainable_tail_reproduces_the_towers_features(tiny_dir):
+    """The last k layers run on the hidden state k layers earlier give `vision_features`."""
+    vlm = VLM.load(str(tiny_dir))
+    rgb = np.random.default_rng(0).integers(0, 256, (2, 384, 384, 3), dtype=np.uint8)
+    ref = vlm.vision_features(rgb)
+    for tail in (1, 2):
+        frames = pretrain.FrameSet([], [], vlm.vision_features(rgb, before=tail), tail)
+        with torch.no_grad():
+            out = pretrain.frame_features(vlm.model, frames, [1, 0])
+        torch.testing.assert_close(torch.stack([out[0], out[1]]), ref, rtol=1e-5, atol=1e-5)
