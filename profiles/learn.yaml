@@ -53,11 +53,11 @@ make_tiny_vlm:  # the demo's randomly initialised LLaVA-OneVision (paper: LLaVA-
 
 pretrain_tiny_vlm:  # splattalk pretrain-tiny-vlm: 2D captions + questions of its own rooms
   seed: 1000  # its rooms' stream (ids pre0000_00 ...), disjoint from synth's scenes
-  n_scenes: 160
+  n_scenes: 120
   heldout_scenes: 24
   frames_per_scene: 8
-  caption_steps: 250  # stage 1: "<colour> <label>, ..." captions of the visible objects
-  qa_steps: 1500  # stage 2: frame-level questions, 20% captions, 5% without the image
+  caption_steps: 200  # stage 1: "<colour> <label>, ..." captions of the visible objects
+  qa_steps: 1000  # stage 2: frame-level questions, 20% captions, 5% without the image
   batch_size: 32
   lr: 2.0e-3
   stride: 3  # training examples show one real token per 3x3 cell (81 of the 729)
@@ -65,7 +65,10 @@ pretrain_tiny_vlm:  # splattalk pretrain-tiny-vlm: 2D captions + questions of it
   caption_share: 0.2
   blind_share: 0.05
   instruction_share: 0.5  # questions followed by answer.instructions' short-answer line
-  eval_questions: 400
+  max_blocks: 4  # token positions as in prompts of 1..4 blocks (the pipeline's layout)
+  full_share: 0.03  # examples with all 729 tokens
+  vision_layers_trained: 0  # the vision tower stays frozen
+  eval_questions: 300
   feature_batch: 16
   threads: 1
 
@@ -152,7 +155,7 @@ lora:  # the optional finetune stage; when disabled it writes data/lora/disabled
   seed: 0
 
 train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values beside each
-  steps: 600  # paper: 300001 (the tested SplatTalk checkpoint is ~45k steps)
+  steps: 200  # paper: 300001 (the tested SplatTalk checkpoint is ~45k steps)
   context_views: 4  # paper: 100
   target_views: 2  # paper: 100
   lr: 1.0e-3  # paper: 1e-4 (a few dozen steps need a faster schedule)

@@ -56,6 +56,8 @@ class PretrainTinyVLMParams:
     caption_share: float = param(0.2, ge=0, le=1)
     blind_share: float = param(0.05, ge=0, le=1)
     instruction_share: float = param(0.5, ge=0, le=1)  # + "Answer the question using a ..."
+    max_blocks: int = param(4, ge=1)  # training positions as in prompts of up to 4 blocks
+    full_share: float = param(0.03, ge=0, le=1)  # examples with all 729 tokens of the frame
     vision_layers_trained: int = param(0, ge=0)  # the tower's last layers that train (0: frozen)
     eval_questions: int = param(400, ge=1)
     feature_batch: int = param(16, ge=1)
@@ -137,7 +139,8 @@ def run(params: PretrainTinyVLMParams, widths: TinyVLMParams, synth: SynthParams
                                  features(vlm, held.rgb, params.feature_batch, tail), tail)
     recipe = pretrain.Recipe(params.caption_steps, params.qa_steps, params.batch_size, params.lr,
                              params.stride, params.min_patches, params.caption_share,
-                             params.blind_share, params.instruction_share)
+                             params.blind_share, params.instruction_share, params.max_blocks,
+                             params.full_share)
     total = params.caption_steps + params.qa_steps
 
     def log(step: int, loss: float) -> None:
@@ -149,10 +152,9 @@ def run(params: PretrainTinyVLMParams, widths: TinyVLMParams, synth: SynthParams
                     "heldout_frames": len(held.scenes),
                     "loss_start": round(float(np.mean(losses[:20])), 4),
                     "loss_end": round(float(np.mean(losses[-50:])), 4)}
-    for name, stride, blind in (("full_grid", 1, False), ("train_grid", params.stride, False),
-                                ("blind", 1, True)):
-        questions = pretrain.heldout_questions(held_set, params.eval_questions, stride,
-                                               params.min_patches, seed=params.seed + 1)
+    questions = pretrain.heldout_questions(held_set, params.eval_questions, 1, params.min_patches,
+                                           seed=params.seed + 1)
+    for name, blind in (("full_grid", False), ("blind", True)):
         report[f"heldout_em_{name}"] = pretrain.exact_match(vlm, held_set, questions, blind)
     with atomic_path(out) as tmp:
         save(model, processor, tmp)

@@ -33,6 +33,8 @@ class Example:
     keep: np.ndarray | None  # flat grid indices of the tokens shown; None: no image (blind)
     question: str
     answer: str
+    block: int = 0  # positions as if the tokens were block `block` of `blocks` 729-token blocks
+    blocks: int = 1
 
 
 @dataclasses.dataclass
@@ -95,17 +97,21 @@ def draw(frames: FrameSet, rng: np.random.Generator, task: str, stride: int,
 
 
 def batch_inputs(vlm: VLM, examples: Sequence[Example], frames: FrameSet
-                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(inputs_embeds [B, L, D], attention_mask [B, L], labels [B, L]), right-padded: the
-    answering prompt (`VLM.chat_prompt`) whose `<image>` placeholder becomes the projector's
-    tokens of the kept patches, then the answer and `<|im_end|>` (the only labelled part)."""
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(inputs_embeds [B, L, D], attention_mask [B, L], labels [B, L], position_ids [B, L]),
+    right-padded: the answering prompt (`VLM.chat_prompt`) whose `<image>` placeholder becomes
+    the projector's tokens of the kept patches, then the answer and `<|im_end|>` (the only
+    labelled part). Each kept token sits at the position it has in the full grid, in block
+    `block` of `blocks`, and the text after the image where it is after `blocks` whole blocks,
+    so that training sees the positions of the pipeline's prompts."""
     model, tokenizer = vlm.model, vlm.tokenizer
     embed = model.get_input_embeddings()
     projector = model.model.multi_modal_projector
     image_id = model.config.image_token_id
     shown = [ex.frame for ex in examples if ex.keep is not None]
     features = frame_features(model, frames, shown) if shown else {}
-    rows, targets = [], []
+    grid = frames.features.shape[1]
+    rows, targets, places = [], [], []
     for ex in examples:
         prompt = tokenizer(vlm.chat_prompt(ex.question, int(ex.keep is not None)),
                            add_special_tokens=False)["input_ids"]
@@ -113,11 +119,16 @@ def batch_inputs(vlm: VLM, examples: Sequence[Example], frames: FrameSet
         ids = torch.tensor(prompt + answer)
         pieces = [embed(ids)]
         n_visual = 0
+        position = torch.arange(len(ids))
         if ex.keep is not None:
             at = prompt.index(image_id)
-            visual = projector(features[ex.frame][torch.as_tensor(ex.keep)])
+            keep = torch.as_tensor(ex.keep)
+            visual = projector(features[ex.frame][keep])
             pieces = [pieces[0][:at], visual, pieces[0][at + 1:]]
             n_visual = len(visual) - 1
+            position = torch.cat([position[:at], at + ex.block * grid + keep,
+                                  at + ex.blocks * grid + torch.arange(len(ids) - at - 1)])
+        places.append(position)
         rows.append(torch.cat(pieces))
         label = torch.full((len(ids) + n_visual,), IGNORE)
         label[len(prompt) + n_visual:] = torch.tensor(answer)
@@ -127,11 +138,13 @@ def batch_inputs(vlm: VLM, examples: Sequence[Example], frames: FrameSet
     x = torch.zeros(len(rows), longest, dim)
     mask = torch.zeros(len(rows), longest, dtype=torch.long)
     labels = torch.full((len(rows), longest), IGNORE)
-    for b, (r, t) in enumerate(zip(rows, targets, strict=True)):
+    positions = torch.zeros(len(rows), longest, dtype=torch.long)
+    for b, (r, t, pos) in enumerate(zip(rows, targets, places, strict=True)):
         x[b, : len(r)] = r
         mask[b, : len(r)] = 1
         labels[b, : len(t)] = t
-    return x, mask, labels
+        positions[b, : len(pos)] = pos
+    return x, mask, labels, positions
 
 
 def question_type(question: str) -> str:
@@ -159,6 +172,8 @@ class Recipe:
     caption_share: float
     blind_share: float
     instruction_share: float  # questions followed by the answer stage's short-answer line
+    max_blocks: int = 1  # positions as in prompts of 1 .. max_blocks blocks of 729 tokens
+    full_share: float = 0.0  # examples showing all 729 tokens of the frame
     warmup_steps: int = 50
     grad_clip: float = 1.0
 
@@ -169,9 +184,12 @@ def examples(frames: FrameSet, rng: np.random.Generator, recipe: Recipe, stage: 
     out: list[Example] = []
     while len(out) < recipe.batch_size:
         task = "caption" if stage == 1 or rng.random() < recipe.caption_share else "qa"
-        ex = draw(frames, rng, task, recipe.stride, recipe.min_patches)
+        stride = 1 if rng.random() < recipe.full_share else recipe.stride
+        ex = draw(frames, rng, task, stride, recipe.min_patches)
         if ex is None:
             continue
+        blocks = int(rng.integers(1, recipe.max_blocks + 1))
+        ex = dataclasses.replace(ex, block=int(rng.integers(blocks)), blocks=blocks)
         if task == "qa" and rng.random() < recipe.instruction_share:
             ex = dataclasses.replace(ex, question=f"{ex.question}\n{SHORT_ANSWER}")
         if stage == 2 and task == "qa" and rng.random() < recipe.blind_share:
@@ -203,8 +221,9 @@ def train(vlm: VLM, frames: FrameSet, recipe: Recipe, seed: int,
     losses = []
     for step in range(total):
         batch = examples(frames, rng, recipe, 1 if step < recipe.caption_steps else 2)
-        x, mask, labels = batch_inputs(vlm, batch, frames)
-        loss = model(inputs_embeds=x, attention_mask=mask, labels=labels).loss
+        x, mask, labels, positions = batch_inputs(vlm, batch, frames)
+        loss = model(inputs_embeds=x, attention_mask=mask, labels=labels,
+                     position_ids=positions).loss
         if not torch.isfinite(loss):
             raise FloatingPointError(f"non-finite pretraining loss at step {step}")
         opt.zero_grad()
@@ -243,7 +262,7 @@ def exact_match(vlm: VLM, frames: FrameSet, questions: Sequence[Example], blind:
         embeds = []
         for ex in chunk:
             shown = dataclasses.replace(ex, keep=None if blind else ex.keep, answer="")
-            x, _, _ = batch_inputs(vlm, [shown], frames)
+            x, _, _, _ = batch_inputs(vlm, [shown], frames)
             embeds.append(x[0, :-1])  # the empty answer's <|im_end|> is not part of the prompt
         for ex, pred in zip(chunk, vlm.generate_from_embeddings(embeds, max_new_tokens=8),
                             strict=True):

@@ -3,6 +3,8 @@ visible sub-scenes, the token subsets, and the training batch against `VLM.promp
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -74,7 +76,8 @@ def test_batch_matches_prompt_embeddings_and_labels_only_the_answer(tiny_dir):
     keep = pretrain.stratified_keep(np.random.default_rng(1), 27, 3)
     examples = [pretrain.Example(1, keep, "What color is the table?", "brown"),
                 pretrain.Example(0, None, "How many pillows are on the bed?", "two")]
-    x, mask, labels = pretrain.batch_inputs(vlm, examples, pretrain.FrameSet([], [], feats))
+    x, mask, labels, positions = pretrain.batch_inputs(vlm, examples,
+                                                       pretrain.FrameSet([], [], feats))
     with torch.no_grad():
         visual = vlm.model.model.multi_modal_projector(feats[1, torch.as_tensor(keep)])
         ref = vlm.prompt_embeddings(vlm.chat_prompt("What color is the table?", 1) + "brown",
@@ -86,6 +89,16 @@ def test_batch_matches_prompt_embeddings_and_labels_only_the_answer(tiny_dir):
     assert int(mask[0].sum()) == n + 1  # the prompt, "brown", then <|im_end|>
     blind = vlm.prompt_embeddings(vlm.chat_prompt("How many pillows are on the bed?", 0), [])
     torch.testing.assert_close(x[1, : len(blind)], blind)
+    assert positions[1, : len(blind)].tolist() == list(range(len(blind)))
+    at = vlm.tokenizer(vlm.chat_prompt("", 1), add_special_tokens=False)["input_ids"].index(
+        vlm.model.config.image_token_id)
+    assert positions[0, :at].tolist() == list(range(at))
+    assert positions[0, at:at + 81].tolist() == (at + keep).tolist()  # their full-grid places
+    assert positions[0, at + 81] == at + 729  # the text goes on after the whole block
+    third = dataclasses.replace(examples[0], block=2, blocks=3)
+    *_, pos3 = pretrain.batch_inputs(vlm, [third], pretrain.FrameSet([], [], feats))
+    assert pos3[0, at:at + 81].tolist() == (at + 2 * 729 + keep).tolist()
+    assert pos3[0, at + 81] == at + 3 * 729
 
 
 def test_the_trainable_tail_reproduces_the_towers_features(tiny_dir):
