@@ -49,8 +49,29 @@ make_tiny_vlm:  # the demo's randomly initialised LLaVA-OneVision (paper: LLaVA-
   vocab_size: 600  # BPE target on the QA corpus
   max_positions: 32768  # 44 x 729 = 32,076 visual tokens + the question
 
+pretrain_tiny_vlm:  # splattalk pretrain-tiny-vlm: 2D captions + questions of its own rooms
+  seed: 1000  # its rooms' stream (ids pre0000_00 ...), disjoint from synth's scenes
+  n_scenes: 120
+  heldout_scenes: 24
+  frames_per_scene: 8
+  caption_steps: 200  # stage 1: "<colour> <label>, ..." captions of the visible objects
+  qa_steps: 1000  # stage 2: frame-level questions, 20% captions, 5% without the image
+  batch_size: 32
+  lr: 2.0e-3
+  stride: 3  # training examples show one real token per 3x3 cell (81 of the 729)
+  min_patches: 2.0
+  caption_share: 0.2
+  blind_share: 0.05
+  instruction_share: 0.5  # questions followed by answer.instructions' short-answer line
+  max_blocks: 4  # token positions as in prompts of 1..4 blocks (the pipeline's layout)
+  full_share: 0.0  # examples with all 729 tokens (0.03 made steps ~4x slower: batches pad to 760)
+  vision_layers_trained: 0  # the vision tower stays frozen
+  eval_questions: 300
+  feature_batch: 16
+  threads: 1
+
 extract_tokens:
-  model: data/models/tiny-llava-ov  # paper: a local copy of llava-hf/llava-onevision-qwen2-7b-ov-hf
+  model: models/tiny-llava-ov-2d  # pretrain-tiny-vlm (shipped); paper: a local copy of llava-hf/llava-onevision-qwen2-7b-ov-hf
   revision: null  # pin a commit sha when model is a hub id
   dtype: auto  # bf16 on CUDA, float32 on CPU
   batch_size: 16  # paper: 64
@@ -99,7 +120,7 @@ select_tokens:
   neighbours: 10  # density: mean distance to this many nearest centres
 
 answer:
-  model: data/models/tiny-llava-ov  # paper: a local copy of llava-hf/llava-onevision-qwen2-7b-ov-hf
+  model: models/tiny-llava-ov-2d  # pretrain-tiny-vlm (shipped); paper: a local copy of llava-hf/llava-onevision-qwen2-7b-ov-hf
   revision: null
   dtype: auto  # bf16 on CUDA, float32 on CPU
   datasets: [scanqa, sqa3d, msqa]

@@ -66,7 +66,7 @@ pretrain_tiny_vlm:  # splattalk pretrain-tiny-vlm: 2D captions + questions of it
   blind_share: 0.05
   instruction_share: 0.5  # questions followed by answer.instructions' short-answer line
   max_blocks: 4  # token positions as in prompts of 1..4 blocks (the pipeline's layout)
-  full_share: 0.03  # examples with all 729 tokens
+  full_share: 0.0  # examples with all 729 tokens (0.03 made steps ~4x slower: batches pad to 760)
   vision_layers_trained: 0  # the vision tower stays frozen
   eval_questions: 300
   feature_batch: 16

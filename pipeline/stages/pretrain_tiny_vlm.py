@@ -57,7 +57,7 @@ class PretrainTinyVLMParams:
     blind_share: float = param(0.05, ge=0, le=1)
     instruction_share: float = param(0.5, ge=0, le=1)  # + "Answer the question using a ..."
     max_blocks: int = param(4, ge=1)  # training positions as in prompts of up to 4 blocks
-    full_share: float = param(0.03, ge=0, le=1)  # examples with all 729 tokens of the frame
+    full_share: float = param(0.0, ge=0, le=1)  # examples with all 729 tokens of the frame
     vision_layers_trained: int = param(0, ge=0)  # the tower's last layers that train (0: frozen)
     eval_questions: int = param(400, ge=1)
     feature_batch: int = param(16, ge=1)
