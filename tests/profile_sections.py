@@ -16,6 +16,7 @@ from pipeline.stages.ablate import AblateParams
 from pipeline.stages.encode_targets import EncodeTargetsParams
 from pipeline.stages.export_gaussians import ExportGaussiansParams
 from pipeline.stages.extract_tokens import ExtractTokensParams
+from pipeline.stages.pretrain_tiny_vlm import PretrainTinyVLMParams
 from pipeline.stages.sample_frames import SampleFramesParams
 from pipeline.stages.select_tokens import SelectTokensParams
 from pipeline.stages.train_ae import TrainAEParams
@@ -41,6 +42,7 @@ SECTIONS: dict[str, type] = {
     "train_splat": TrainSplatParams,
     "released": ReleasedParams,
     "import_checkpoint": ImportCheckpointParams,
+    "pretrain_tiny_vlm": PretrainTinyVLMParams,
     "ablate": AblateParams,
 }
 TOP_LEVEL: tuple[type, ...] = (DataRoots, SamplerParam)

@@ -23,11 +23,11 @@ def test_params_yaml_is_the_demo_profile_byte_for_byte():
     assert (ROOT / "params.yaml").read_bytes() == (PROFILES / "demo.yaml").read_bytes()
 
 
-@pytest.mark.parametrize("name", ["demo", "paper", "paper-0.5b"])
+@pytest.mark.parametrize("name", ["demo", "learn", "paper", "paper-0.5b"])
 def test_every_profile_is_a_complete_valid_params_file(name: str):
     loaded = load_sections(PROFILES / f"{name}.yaml")
     roots = loaded["DataRoots"]
-    if name == "demo":
+    if name in ("demo", "learn"):  # synthetic rooms
         assert loaded["synth"].enabled and loaded["make_tiny_vlm"].enabled
         assert roots.scenes_root.startswith("data/synth/")
     else:  # a real profile: the user's folders, the demo stages off, the paper's sizes
@@ -105,7 +105,7 @@ def test_local_edits_are_kept_unless_forced_and_then_backed_up(tmp_path: Path):
 def test_an_unknown_profile_lists_the_known_ones(tmp_path: Path):
     result = _profile(_checkout(tmp_path), "papr")
     assert result.exit_code == 2
-    assert "no such profile (profiles: demo, paper, paper-0.5b)" in result.output
+    assert "no such profile (profiles: demo, learn, paper, paper-0.5b)" in result.output
 
 
 def _paper_params(tmp_path: Path, **values: str) -> Path:
