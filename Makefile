@@ -18,10 +18,10 @@ demo: setup
 	$(RUN) $(BIN)/dvc repro
 
 test: setup
-	$(RUN) $(BIN)/pytest
+	$(RUN) $(BIN)/pytest -n 2 --dist loadfile
 
 test-fast: setup
-	$(RUN) $(BIN)/pytest -m "not slow"
+	$(RUN) $(BIN)/pytest -n 2 --dist loadfile -m "not slow"
 
 lint: setup
 	$(BIN)/ruff check .

@@ -58,7 +58,7 @@ def params_for(args: argparse.Namespace) -> dict:
             params[section] = demo[section]
         params["train_ae"]["epochs"] = args.ae_epochs
         extra = {k: v for k, v in splat.items() if k not in demo["train_splat"]}
-        model = {k: v for k, v in splat["model"].items() if k not in demo["train_splat"]["model"]}
+        model = {k: splat["model"][k] for k in ("mode", "color_from_pixels")}  # released net
         params["train_splat"] = (
             demo["train_splat"] | extra | {"steps": args.splat_steps, "pct_start": 0.5}
         )

@@ -43,9 +43,9 @@ def tiny_paper(profiles: Path) -> dict:
     released = {k: v for k, v in paper["train_splat"].items() if k not in demo["train_splat"]}
     short = {"steps": 4, "pct_start": 0.3, "checkpoint_every": 4}
     profile["train_splat"] = demo["train_splat"] | released | short
+    paper_model = paper["train_splat"]["model"]  # the released network at the demo's widths
     profile["train_splat"]["model"] = demo["train_splat"]["model"] | {
-        k: v for k, v in paper["train_splat"]["model"].items()
-        if k not in demo["train_splat"]["model"]
+        k: paper_model[k] for k in ("mode", "color_from_pixels")
     }  # fmt: skip
     profile["sample_frames"]["count"] = 4
     profile["train_ae"]["epochs"] = 2
