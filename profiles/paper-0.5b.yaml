@@ -114,6 +114,7 @@ answer:
   postprocess: released  # and commas removed from the answer
   batch_size: 8
   use_cache: true
+  blind: false  # the no-visual-tokens row of the demo tables (demo: true)
 
 lora:  # SplatTalk zero-shot; `-S lora.enabled=true` gives -ScanQA-FT (split train)
   enabled: false

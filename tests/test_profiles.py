@@ -43,7 +43,11 @@ def test_every_profile_is_a_complete_valid_params_file(name: str):
         assert loaded["lora"].enabled is False
         assert loaded["extract_tokens"].model == loaded["answer"].model
     data = yaml.safe_load((PROFILES / f"{name}.yaml").read_text())
-    assert set(yaml.safe_load((PROFILES / "demo.yaml").read_text())) == set(data)
+    demo = yaml.safe_load((PROFILES / "demo.yaml").read_text())
+    assert set(demo) == set(data)
+    for section, values in demo.items():  # every key a stage's params list names is present
+        if isinstance(values, dict) and data[section].get("enabled", True):
+            assert set(values) == set(data[section]), section
 
 
 def test_the_paper_profiles_use_the_released_modes_and_protocol():
