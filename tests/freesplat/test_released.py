@@ -124,6 +124,7 @@ def test_the_converted_folder_is_ours(imported):
     assert load_model(splat).cfg.mode == "released"
 
 
+@pytest.mark.parametrize("imported", ["encoder_small"], indirect=True)  # one run-through
 def test_export_gaussians_runs_on_the_imported_model(imported, tmp_path: Path):
     """The converted folder feeds the export-gaussians stage unchanged."""
     from freesplat.wall import write_scene
@@ -131,8 +132,6 @@ def test_export_gaussians_runs_on_the_imported_model(imported, tmp_path: Path):
     from pipeline.artifacts.gaussians import read_metadata
     from pipeline.stages import export_gaussians
 
-    if imported[0] != "encoder_small":
-        pytest.skip("one run-through is enough")
     write_scene(tmp_path, "wall0000_00", frames=4, code_dim=8)
     params = export_gaussians.ExportGaussiansParams(preview_views=2, preview_scale=1)
     written = export_gaussians.run(params, tmp_path / "views", imported[1], tmp_path / "g",
