@@ -57,7 +57,7 @@ def params_for(args: argparse.Namespace) -> dict:
         for section in ("train_ae", "sample_frames", "select_tokens", "export_gaussians"):
             params[section] = demo[section]
         params["train_ae"]["epochs"] = args.ae_epochs
-        extra = {k: v for k, v in splat.items() if k not in demo["train_splat"]}
+        extra = {k: splat[k] for k in ("view_sampler", "cycle_momentum")}  # released training
         model = {k: splat["model"][k] for k in ("mode", "color_from_pixels")}  # released net
         params["train_splat"] = (
             demo["train_splat"] | extra | {"steps": args.splat_steps, "pct_start": 0.5}

@@ -40,7 +40,7 @@ def tiny_paper(profiles: Path) -> dict:
     profile["scenes"]["missing"] = "skip"
     for section in ("train_ae", "encode_targets", "export_gaussians"):
         profile[section] = demo[section]
-    released = {k: v for k, v in paper["train_splat"].items() if k not in demo["train_splat"]}
+    released = {k: paper["train_splat"][k] for k in ("view_sampler", "cycle_momentum")}
     short = {"steps": 4, "pct_start": 0.3, "checkpoint_every": 4}
     profile["train_splat"] = demo["train_splat"] | released | short
     paper_model = paper["train_splat"]["model"]  # the released network at the demo's widths
