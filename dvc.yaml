@@ -17,7 +17,7 @@ stages:
     outs:
       - data/synth
 
-  make-tiny-vlm:  # the demo's model; a real profile: disabled.json, the model dirs checked
+  make-tiny-vlm:  # a random tiny VLM (the demo answers with models/tiny-llava-ov-2d); real: disabled.json
     cmd: splattalk make-tiny-vlm --corpus ${qa_root} --out data/models/tiny-llava-ov
     deps:
       - ${qa_root}

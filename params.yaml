@@ -65,6 +65,9 @@ pretrain_tiny_vlm:  # splattalk pretrain-tiny-vlm: 2D captions + questions of it
   n_scenes: 120
   heldout_scenes: 24
   frames_per_scene: 8
+  tower_steps: 500  # stage 0: the tower learns each patch's kind and colour (pipeline/vlm/tower.py)
+  tower_batch: 16
+  tower_lr: 3.0e-3
   caption_steps: 200  # stage 1: "<colour> <label>, ..." captions of the visible objects
   qa_steps: 1000  # stage 2: frame-level questions, 20% captions, 5% without the image
   batch_size: 32
@@ -75,6 +78,7 @@ pretrain_tiny_vlm:  # splattalk pretrain-tiny-vlm: 2D captions + questions of it
   blind_share: 0.05
   instruction_share: 0.5  # questions followed by answer.instructions' short-answer line
   max_blocks: 4  # token positions as in prompts of 1..4 blocks (the pipeline's layout)
+  max_frames: 4  # frames of one room per example, one block each: what the 2D baseline shows
   full_share: 0.0  # examples with all 729 tokens (0.03 made steps ~4x slower: batches pad to 760)
   vision_layers_trained: 0  # the vision tower stays frozen
   eval_questions: 300
@@ -82,7 +86,7 @@ pretrain_tiny_vlm:  # splattalk pretrain-tiny-vlm: 2D captions + questions of it
   threads: 1
 
 extract_tokens:
-  model: data/models/tiny-llava-ov  # paper: a local copy of llava-hf/llava-onevision-qwen2-7b-ov-hf
+  model: models/tiny-llava-ov-2d  # the shipped trained tiny VLM; paper: llava-onevision-qwen2-7b-ov-hf
   revision: null  # pin a commit sha when model is a hub id
   dtype: auto  # bf16 on CUDA, float32 on CPU
   batch_size: 16  # paper: 64
@@ -110,7 +114,7 @@ encode_targets:
 score:  # splattalk score and the evaluate stage (README "Scoring")
   protocol: leo  # leo | chatscene | scanqa (ScanQA / SQA3D; MSQA always uses LLM-Match)
   prediction_field: prediction
-  judge: data/models/tiny-llava-ov  # MSQA LLM-Match judge; MSR3D used GPT-4o
+  judge: models/tiny-llava-ov-2d  # MSQA LLM-Match judge; MSR3D used GPT-4o
   judge_revision: null  # pin a commit sha when judge is a hub id
   judge_dtype: auto
   judge_max_new_tokens: 16
@@ -132,7 +136,7 @@ select_tokens:
   neighbours: 10  # density: mean distance to this many nearest centres
 
 answer:
-  model: data/models/tiny-llava-ov  # paper: a local copy of llava-hf/llava-onevision-qwen2-7b-ov-hf
+  model: models/tiny-llava-ov-2d  # the shipped trained tiny VLM; paper: llava-onevision-qwen2-7b-ov-hf
   revision: null
   dtype: auto  # bf16 on CUDA, float32 on CPU
   datasets: [scanqa, sqa3d, msqa]
@@ -183,6 +187,7 @@ train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values besi
     lpips: 0.05
     code_mse: 1.0
     code_cosine: 1.0
+    depth: 1.0  # demo (paper: 0, RGB only): |log depth - log sensor depth|, context + targets
   model:
     backbone: lcnet_050  # paper: tf_efficientnetv2_s.in21k_ft_in1k
     pretrained: false  # paper: true

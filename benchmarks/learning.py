@@ -4,10 +4,11 @@ blocks), and the 3D model's depth abs-rel and PSNR on held-out views against bas
 
 Runs the real stages (`python -m pipeline.cli ...`) on the learning profile into `--work`;
 each stage skips what is already done, so a second run reuses the cached stages. The tiny
-VLM comes from `--vlm` (a `pretrain-tiny-vlm` output) or is trained here when missing.
+VLM comes from `--vlm` (a `pretrain-tiny-vlm` output; default the shipped model the profile
+names) or is trained there when missing.
 
-    python benchmarks/learning.py                                # profiles/learn.yaml
-    python benchmarks/learning.py --vlm data/models/tiny-llava-ov-2d  # reuse a trained VLM
+    python benchmarks/learning.py                        # profiles/learn.yaml + its VLM
+    python benchmarks/learning.py --vlm DIR --work DIR2  # another trained VLM, another work dir
 """
 
 from __future__ import annotations
@@ -26,10 +27,9 @@ import yaml
 
 from pipeline.artifacts.qa import read_dataset
 from pipeline.artifacts.scannet import read_split
-from pipeline.freesplat.data import context_indices, load_scene
-from pipeline.freesplat.losses import psnr
+from pipeline.freesplat.data import open_scene
+from pipeline.freesplat.heldout import Baseline, scene_geometry
 from pipeline.freesplat.model import FreeSplat, load_model
-from pipeline.freesplat.render import render
 from pipeline.metrics.cleaning import clean_answer
 from pipeline.metrics.matching import refined_match
 from pipeline.vlm.pretrain import question_type
@@ -85,39 +85,26 @@ def majority_em(qa: Path, split: str) -> dict[str, float]:
     return em_by_type(records)
 
 
-@torch.no_grad()
-def geometry(views: Path, targets: Path, splat: Path, scenes: list[str], train_scenes: list[str],
-             context_views: int) -> dict[str, dict[str, float]]:
-    """Depth abs-rel and PSNR on the non-context views of held-out scenes: trained model,
-    the same architecture untrained (its seed-0 initialisation), a constant depth (the
-    training scenes' median) and a constant colour (their mean)."""
+def geometry(views: Path, targets: Path, splat: Path, scenes: list[str],
+             train_scenes: list[str]) -> dict[str, dict[str, float]]:
+    """Depth abs-rel and PSNR on the non-context views of held-out scenes, rendered from
+    their context views: the trained model, the same architecture untrained (its seed-0
+    initialisation) and the constant baselines (`pipeline.freesplat.heldout`)."""
     trained = load_model(splat).eval()
     torch.manual_seed(0)
     untrained = FreeSplat(trained.cfg).eval()
-    depths, colours = [], []
-    for scene_id in train_scenes:
-        s = load_scene(views / f"{scene_id}.zarr", targets / f"{scene_id}.zarr")
-        depths.append(s.depth[s.depth > 0].numpy())
-        colours.append(s.rgb.mean(dim=(0, 2, 3)))
-    c = float(np.median(np.concatenate(depths)))
-    train_rgb = torch.stack(colours).mean(0)
+    store = {s: open_scene(views / f"{s}.zarr", targets / f"{s}.zarr")
+             for s in (*train_scenes, *scenes)}
+    baseline = Baseline.of([store[s] for s in train_scenes])
     rows: dict[str, dict[str, list[float]]] = collections.defaultdict(
         lambda: {"abs_rel": [], "psnr": []})
     for scene_id in scenes:
-        s = load_scene(views / f"{scene_id}.zarr", targets / f"{scene_id}.zarr")
-        n = s.rgb.shape[0]
-        ctx = torch.from_numpy(context_indices(n, context_views, 0))
-        tgt = torch.tensor([i for i in range(n) if i not in set(ctx.tolist())])
-        gt_rgb = s.rgb[tgt].permute(0, 2, 3, 1)
-        gt = s.depth[tgt]
-        valid = gt > 0
         for name, model in (("trained", trained), ("untrained", untrained)):
-            gaussians, _ = model(s.rgb[ctx], s.K[ctx], s.c2w[ctx])
-            out = render(gaussians, s.c2w[tgt], s.K[tgt], tuple(s.rgb.shape[-2:]))
-            rows[name]["abs_rel"].append(float(((out.depth - gt).abs() / gt)[valid].mean()))
-            rows[name]["psnr"].append(psnr(float(((out.rgb - gt_rgb) ** 2).mean())))
-        rows["constant"]["abs_rel"].append(float(((c - gt).abs() / gt)[valid].mean()))
-        rows["constant"]["psnr"].append(psnr(float(((train_rgb - gt_rgb) ** 2).mean())))
+            result = scene_geometry(model, store[scene_id], baseline)
+            for metric, value in result["model"].items():
+                rows[name][metric].append(value)
+        for metric, value in result["constant"].items():
+            rows["constant"][metric].append(value)
     return {k: {m: round(float(np.mean(v)), 4) for m, v in r.items()} for k, r in rows.items()}
 
 
@@ -140,13 +127,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--params", type=Path, default=Path("profiles/learn.yaml"))
     ap.add_argument("--work", type=Path, default=Path("benchmarks/out/learning"))
-    ap.add_argument("--vlm", type=Path, default=None, help="a trained tiny VLM (else trained)")
+    ap.add_argument("--vlm", type=Path, default=None,
+                    help="a trained tiny VLM (default: the profile's extract_tokens.model, "
+                         "the shipped models/tiny-llava-ov-2d; trained into it when missing)")
     ap.add_argument("--out", type=Path, default=None, help="write the tables (markdown) here")
     args = ap.parse_args()
     t0 = time.time()
     w, p = args.work, str(args.params)
     profile = yaml.safe_load(args.params.read_text())
-    vlm = args.vlm or w / "models" / "tiny-llava-ov-2d"
+    vlm = args.vlm or Path(profile["extract_tokens"]["model"])
     if not (vlm / "config.json").is_file():
         stage("pretrain-tiny-vlm", "--params", p, "--out", str(vlm),
               "--metrics", str(w / "reports" / "pretrain_tiny_vlm.json"))
@@ -203,8 +192,7 @@ def main() -> None:
             rows["blind: the same VLM, no visual tokens"] = answers_em(
                 w / "answers" / key / "scanqa.blind.jsonl")
         rows[name] = answers_em(w / "answers" / key / "scanqa.jsonl")
-    geo = geometry(w / "views", w / "targets", w / "splat", val_ids, train_ids,
-                   profile["train_splat"]["context_views"])
+    geo = geometry(w / "views", w / "targets", w / "splat", val_ids, train_ids)
     n_q = len(read_dataset("scanqa", w / "qa", "val", {}))
     text = (table(rows, n_q, len(val_ids)) + "\n" + geometry_table(geo)
             + f"\n{time.time() - t0:.0f} s (this run, reusing what `--work` already held)\n")

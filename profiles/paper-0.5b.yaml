@@ -30,6 +30,9 @@ pretrain_tiny_vlm:  # demo tooling, not in the DAG; splattalk pretrain-tiny-vlm:
   n_scenes: 120
   heldout_scenes: 24
   frames_per_scene: 8
+  tower_steps: 500  # stage 0: the tower learns each patch's kind and colour (pipeline/vlm/tower.py)
+  tower_batch: 16
+  tower_lr: 3.0e-3
   caption_steps: 200  # stage 1: "<colour> <label>, ..." captions of the visible objects
   qa_steps: 1000  # stage 2: frame-level questions, 20% captions, 5% without the image
   batch_size: 32
@@ -40,6 +43,7 @@ pretrain_tiny_vlm:  # demo tooling, not in the DAG; splattalk pretrain-tiny-vlm:
   blind_share: 0.05
   instruction_share: 0.5  # questions followed by answer.instructions' short-answer line
   max_blocks: 4  # token positions as in prompts of 1..4 blocks (the pipeline's layout)
+  max_frames: 4  # frames of one room per example, one block each: what the 2D baseline shows
   full_share: 0.0  # examples with all 729 tokens (0.03 made steps ~4x slower: batches pad to 760)
   vision_layers_trained: 0  # the vision tower stays frozen
   eval_questions: 300
@@ -146,6 +150,7 @@ train_splat:
     lpips: 0.05
     code_mse: 1.0
     code_cosine: 1.0
+    depth: 0.0  # paper: 0 (RGB only); > 0: |log depth - log sensor depth|, context + target views
   model:
     mode: released  # the released architecture and forward
     backbone: tf_efficientnetv2_s.in21k_ft_in1k

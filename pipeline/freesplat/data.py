@@ -37,7 +37,7 @@ class Frames:
     K: Tensor  # [n, 3, 3] pixel intrinsics of rgb
     c2w: Tensor  # [n, 4, 4]
     codes: Tensor | None  # [n, h, w, C] float32: the 27x27 codes resampled over rgb's crop
-    depth: Tensor | None  # [n, h, w] metres, for evaluation only
+    depth: Tensor | None  # [n, h, w] metres (0: no reading), for evaluation and the depth loss
 
     def to(self, device: torch.device | str) -> Frames:
         moved = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
@@ -216,11 +216,13 @@ def sample_batch(
     return Batch(scene, context, rows[rng.integers(n, size=n_targets)])
 
 
-def read_batch(scenes: list[SceneStore], batch: Batch) -> tuple[Frames, Frames]:
+def read_batch(scenes: list[SceneStore], batch: Batch, depth: bool = False
+               ) -> tuple[Frames, Frames]:
     """The frames of one step on the CPU: its context views (no codes: the model does not
-    read them) and its target views."""
+    read them) and its target views; with `depth` (the depth loss) the depth of both."""
     scene = scenes[batch.scene]
-    return scene.frames(batch.context, codes=False), scene.frames(batch.targets)
+    return (scene.frames(batch.context, codes=False, depth=depth),
+            scene.frames(batch.targets, depth=depth))
 
 
 T = TypeVar("T")

@@ -1,4 +1,7 @@
-"""Training loss: MSE(RGB) + w LPIPS + MSE(codes) + (1 - cosine) per pixel, and metrics.
+"""Training loss: MSE(RGB) + w LPIPS + MSE(codes) + (1 - cosine) per pixel, and metrics;
+optionally (`depth` > 0, not in the paper) an L1 of log depth, against the sensor depth the
+views store carries (ScanNet's, or the synthetic rooms'), of the context views' predicted
+depth (where the Gaussians are put) and the targets' rendered depth (what a view shows).
 
 LPIPS takes images in [-1, 1]. The default (`model.mode: ours`) maps the [0, 1] renders
 there (`normalize=True`), the correct use; `model.mode: released` passes them unscaled as
@@ -29,6 +32,7 @@ class LossWeights:
     lpips: float = param(0.05, ge=0)
     code_mse: float = param(1.0, ge=0)
     code_cosine: float = param(1.0, ge=0)
+    depth: float = param(0.0, ge=0)  # paper: 0 (RGB only); |log d - log d_sensor|
 
 
 def backbone_available(net: str) -> bool:
@@ -59,9 +63,12 @@ class SplatLoss(nn.Module):
         self.normalize = mode != "released"  # released: [0, 1] images go in unscaled
 
     def forward(
-        self, rgb: Tensor, rgb_gt: Tensor, codes: Tensor, codes_gt: Tensor
+        self, rgb: Tensor, rgb_gt: Tensor, codes: Tensor, codes_gt: Tensor,
+        depth: Tensor | None = None, depth_gt: Tensor | None = None,
     ) -> tuple[Tensor, dict[str, float]]:
-        """rgb, rgb_gt [T, H, W, 3] in [0, 1]; codes, codes_gt [T, H, W, C]."""
+        """rgb, rgb_gt [T, H, W, 3] in [0, 1]; codes, codes_gt [T, H, W, C]; depth, depth_gt
+        [n, H, W] metres (predicted or rendered, and sensor depth; 0 = no reading), used only
+        when both are given and the `depth` weight is positive."""
         w = self.weights
         mse = (rgb - rgb_gt).square().mean()
         perceptual = self.lpips(
@@ -72,9 +79,21 @@ class SplatLoss(nn.Module):
         total = w.rgb * mse + w.lpips * perceptual + w.code_mse * code_mse
         total = total + w.code_cosine * (1 - cosine)
         terms = {"rgb_mse": mse, "lpips": perceptual, "code_mse": code_mse, "cosine": cosine}
+        if w.depth > 0 and depth is not None and depth_gt is not None:
+            terms["depth_log_l1"] = log_depth_l1(depth, depth_gt)
+            total = total + w.depth * terms["depth_log_l1"]
         return total, {k: float(v.detach()) for k, v in terms.items()} | {
             "psnr": psnr(float(mse.detach()))
         }
+
+
+def log_depth_l1(depth: Tensor, depth_gt: Tensor) -> Tensor:
+    """Mean |log depth - log depth_gt| over the pixels with a reading (depth_gt > 0): scale
+    free, so near and far surfaces weigh alike, as abs-rel weighs them."""
+    valid = depth_gt > 0
+    if not bool(valid.any()):
+        return depth.sum() * 0.0
+    return (depth[valid].clamp(min=1e-3).log() - depth_gt[valid].log()).abs().mean()
 
 
 def psnr(mse: float) -> float:

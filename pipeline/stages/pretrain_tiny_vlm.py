@@ -30,7 +30,7 @@ from pipeline.synth import frames2d
 from pipeline.synth.params import SynthParams
 from pipeline.synth.scene_graph import Scene, generate_scene
 from pipeline.synth.trajectory import intrinsics, sweep
-from pipeline.vlm import pretrain
+from pipeline.vlm import pretrain, tower
 from pipeline.vlm.checkpoints import save
 from pipeline.vlm.model import VLM, Normalisation
 from pipeline.vlm.tiny import TinyVLMParams, build
@@ -47,6 +47,9 @@ class PretrainTinyVLMParams:
     n_scenes: int = param(160, ge=1)
     heldout_scenes: int = param(24, ge=1)
     frames_per_scene: int = param(8, ge=1)
+    tower_steps: int = param(0, ge=0)  # dense patch pretraining of the tower first (0: random)
+    tower_batch: int = param(16, ge=1)  # frames per tower step
+    tower_lr: float = param(2e-3, gt=0)
     caption_steps: int = param(300, ge=0)
     qa_steps: int = param(1700, ge=1)
     batch_size: int = param(32, ge=1)
@@ -57,6 +60,7 @@ class PretrainTinyVLMParams:
     blind_share: float = param(0.05, ge=0, le=1)
     instruction_share: float = param(0.5, ge=0, le=1)  # + "Answer the question using a ..."
     max_blocks: int = param(4, ge=1)  # training positions as in prompts of up to 4 blocks
+    max_frames: int = param(1, ge=1)  # frames of one room per example, a block each
     full_share: float = param(0.0, ge=0, le=1)  # examples with all 729 tokens of the frame
     vision_layers_trained: int = param(0, ge=0)  # the tower's last layers that train (0: frozen)
     eval_questions: int = param(400, ge=1)
@@ -64,7 +68,9 @@ class PretrainTinyVLMParams:
     threads: int = param(1, ge=0)
 
     def relations(self) -> list[tuple[bool, str]]:
-        return [(27 % self.stride == 0, f"stride must divide 27, not {self.stride}")]
+        return [(27 % self.stride == 0, f"stride must divide 27, not {self.stride}"),
+                (self.max_frames <= self.max_blocks,
+                 f"max_frames {self.max_frames} > max_blocks {self.max_blocks}")]
 
 
 @dataclasses.dataclass
@@ -114,6 +120,25 @@ def features(vlm: VLM, rgb: np.ndarray, batch: int, before: int = 0) -> torch.Te
     return torch.cat(rows)
 
 
+def pretrain_tower(vlm: VLM, params: PretrainTinyVLMParams, train: Rendered, held: Rendered
+                   ) -> dict:
+    """Stage 0: the vision tower learns each patch's object kind and colour
+    (`pipeline.vlm.tower`); returns its loss ends and held-out patch accuracy."""
+    recipe = tower.TowerRecipe(params.tower_steps, params.tower_batch, params.tower_lr)
+
+    def log(step: int, loss: float) -> None:
+        if (step + 1) % LOG_EVERY == 0:
+            console.print(f"pretrain-tiny-vlm: tower step {step + 1}/{recipe.steps} "
+                          f"loss {loss:.3f}")
+
+    losses, heads = tower.train_tower(vlm, train.rgb, *tower.patch_targets(
+        train.scenes, train.coverage), recipe, params.seed, progress=log)
+    return {"loss_start": round(float(np.mean(losses[:10])), 4),
+            "loss_end": round(float(np.mean(losses[-20:])), 4),
+            "heldout_patches": tower.patch_accuracy(
+                vlm, heads, held.rgb, *tower.patch_targets(held.scenes, held.coverage))}
+
+
 def run(params: PretrainTinyVLMParams, widths: TinyVLMParams, synth: SynthParams, out: Path,
         metrics: Path) -> dict:
     """Render, build, train, evaluate; write the model to `out` and metrics to `metrics`."""
@@ -132,6 +157,9 @@ def run(params: PretrainTinyVLMParams, widths: TinyVLMParams, synth: SynthParams
     model, processor = build(widths, corpus(train))
     vlm = VLM(model, processor.tokenizer, Normalisation.from_processor(processor.image_processor),
               name=str(out))
+    report: dict = {}
+    if params.tower_steps:
+        report["tower"] = pretrain_tower(vlm, params, train, held)
     tail = params.vision_layers_trained
     train_set = pretrain.FrameSet(train.scenes, train.coverage,
                                   features(vlm, train.rgb, params.feature_batch, tail), tail)
@@ -140,7 +168,7 @@ def run(params: PretrainTinyVLMParams, widths: TinyVLMParams, synth: SynthParams
     recipe = pretrain.Recipe(params.caption_steps, params.qa_steps, params.batch_size, params.lr,
                              params.stride, params.min_patches, params.caption_share,
                              params.blind_share, params.instruction_share, params.max_blocks,
-                             params.full_share)
+                             params.max_frames, params.full_share)
     total = params.caption_steps + params.qa_steps
 
     def log(step: int, loss: float) -> None:
@@ -148,14 +176,20 @@ def run(params: PretrainTinyVLMParams, widths: TinyVLMParams, synth: SynthParams
             console.print(f"pretrain-tiny-vlm: step {step + 1}/{total} loss {loss:.3f}")
 
     losses = pretrain.train(vlm, train_set, recipe, params.seed, progress=log)
-    report: dict = {"steps": total, "train_frames": len(train.scenes),
-                    "heldout_frames": len(held.scenes),
+    report |= {"steps": total, "train_frames": len(train.scenes),
+               "heldout_frames": len(held.scenes),
                     "loss_start": round(float(np.mean(losses[:20])), 4),
                     "loss_end": round(float(np.mean(losses[-50:])), 4)}
     questions = pretrain.heldout_questions(held_set, params.eval_questions, 1, params.min_patches,
                                            seed=params.seed + 1)
     for name, blind in (("full_grid", False), ("blind", True)):
         report[f"heldout_em_{name}"] = pretrain.exact_match(vlm, held_set, questions, blind)
+    if params.max_frames > 1:  # whole grids of several frames, as the 2D baseline shows them
+        several = pretrain.heldout_questions(held_set, params.eval_questions, 1,
+                                             params.min_patches, params.seed + 2,
+                                             params.max_frames)
+        for name, blind in (("frames", False), ("frames_blind", True)):
+            report[f"heldout_em_{name}"] = pretrain.exact_match(vlm, held_set, several, blind)
     with atomic_path(out) as tmp:
         save(model, processor, tmp)
     metrics.parent.mkdir(parents=True, exist_ok=True)

@@ -119,9 +119,13 @@ def step_loss(
     model: torch.nn.Module, loss_fn: SplatLoss, context: Frames, targets: Frames
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """The loss of one step: Gaussians from the context views, rendered at the targets."""
-    gaussians, _ = model(context.rgb, context.K, context.c2w)
+    gaussians, depth = model(context.rgb, context.K, context.c2w)
     out = render(gaussians, targets.c2w, targets.K, tuple(context.rgb.shape[-2:]))
-    return loss_fn(out.rgb, targets.rgb.permute(0, 2, 3, 1), out.codes, targets.codes)
+    depths = None  # the depth term: the context views' predicted and the targets' rendered depth
+    if context.depth is not None and targets.depth is not None:
+        depths = torch.cat([depth, out.depth]), torch.cat([context.depth, targets.depth])
+    return loss_fn(out.rgb, targets.rgb.permute(0, 2, 3, 1), out.codes, targets.codes,
+                   *(depths or ()))
 
 
 @torch.no_grad()
@@ -258,6 +262,11 @@ def run(
     check(params, "train_splat params")
     set_torch_threads(params.threads)
     scenes = open_scenes(Path(views_dir), Path(targets_dir))
+    if params.loss.depth > 0:
+        for s in scenes:
+            if s.depth is None:
+                raise InputError(s.views_path, "train_splat.loss.depth > 0 needs the views' "
+                                 "depth, and this store has none")
     code_dims = {s.code_dim for s in scenes}
     if len(code_dims) != 1:
         raise InputError(targets_dir, f"targets disagree on the code size: {sorted(code_dims)}")
@@ -294,7 +303,7 @@ def run(
         def draw(step: int) -> tuple[Frames, Frames]:
             batch = sample_batch(pools, params.context_views, params.target_views, params.seed,
                                  step, rank, params.view_sampler)  # fmt: skip
-            return read_batch(scenes, batch)
+            return read_batch(scenes, batch, depth=params.loss.depth > 0)
 
         steps = range(start, params.steps)
         with _live(live_dir if rank == 0 else None, start) as live:

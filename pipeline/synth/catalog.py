@@ -18,24 +18,35 @@ class ObjectKind:
     max_count: int
     support: bool = False  # a small object may stand on its top face
     small: bool = False  # may stand on a support instead of the floor
+    pattern: str = "plain"  # surface pattern (render.PATTERNS): what tells kinds apart up close
+    period: float = 0.1  # its period, metres
 
 
 # Tallest stack: cabinet 1.0 m + lamp 0.45 m = 1.45 m, below SynthParams.camera_height_min.
 KINDS: tuple[ObjectKind, ...] = (
-    ObjectKind("bed", "beds", "box", (1.4, 1.9, 0.45), (1.8, 2.1, 0.6), 1.0, 1),
-    ObjectKind("sofa", "sofas", "box", (1.6, 0.8, 0.75), (2.1, 0.95, 0.9), 1.0, 1),
-    ObjectKind("table", "tables", "box", (0.9, 0.6, 0.7), (1.4, 0.9, 0.78), 2.0, 2, support=True),
-    ObjectKind("desk", "desks", "box", (1.0, 0.5, 0.72), (1.4, 0.7, 0.78), 1.0, 2, support=True),
+    ObjectKind("bed", "beds", "box", (1.4, 1.9, 0.45), (1.8, 2.1, 0.6), 1.0, 1, pattern="bands",
+               period=0.1),
+    ObjectKind("sofa", "sofas", "box", (1.6, 0.8, 0.75), (2.1, 0.95, 0.9), 1.0, 1,
+               pattern="checks", period=0.18),
+    ObjectKind("table", "tables", "box", (0.9, 0.6, 0.7), (1.4, 0.9, 0.78), 2.0, 2, support=True,
+               pattern="stripes", period=0.32),
+    ObjectKind("desk", "desks", "box", (1.0, 0.5, 0.72), (1.4, 0.7, 0.78), 1.0, 2, support=True,
+               pattern="bands", period=0.32),
     ObjectKind(
-        "cabinet", "cabinets", "box", (0.5, 0.4, 0.8), (0.9, 0.55, 1.0), 1.0, 2, support=True
+        "cabinet", "cabinets", "box", (0.5, 0.4, 0.8), (0.9, 0.55, 1.0), 1.0, 2, support=True,
+        pattern="checks", period=0.32,
     ),
-    ObjectKind("chair", "chairs", "box", (0.42, 0.42, 0.8), (0.5, 0.5, 0.95), 3.0, 6),
+    ObjectKind("chair", "chairs", "box", (0.42, 0.42, 0.8), (0.5, 0.5, 0.95), 3.0, 6,
+               pattern="stripes", period=0.1),
     ObjectKind(
-        "trash can", "trash cans", "cylinder", (0.25, 0.25, 0.35), (0.35, 0.35, 0.55), 1.0, 2
+        "trash can", "trash cans", "cylinder", (0.25, 0.25, 0.35), (0.35, 0.35, 0.55), 1.0, 2,
+        pattern="bands", period=0.18,
     ),
-    ObjectKind("box", "boxes", "box", (0.25, 0.25, 0.2), (0.4, 0.4, 0.35), 1.0, 3, small=True),
+    ObjectKind("box", "boxes", "box", (0.25, 0.25, 0.2), (0.4, 0.4, 0.35), 1.0, 3, small=True,
+               pattern="checks", period=0.1),
     ObjectKind(
-        "lamp", "lamps", "cylinder", (0.16, 0.16, 0.3), (0.24, 0.24, 0.45), 1.0, 2, small=True
+        "lamp", "lamps", "cylinder", (0.16, 0.16, 0.3), (0.24, 0.24, 0.45), 1.0, 2, small=True,
+        pattern="stripes", period=0.18,
     ),
     ObjectKind("ball", "balls", "sphere", (0.18, 0.18, 0.18), (0.3, 0.3, 0.3), 1.0, 3, small=True),
 )

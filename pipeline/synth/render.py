@@ -1,5 +1,10 @@
 """Pinhole rendering of a scene: colour (textured room, Lambertian objects) and metric depth.
 
+Each object kind carries a surface pattern (`ObjectKind.pattern`, `period`) that darkens
+alternate cells of its albedo by `PATTERN_DEPTH`: horizontal bands, vertical stripes or
+checks, in world coordinates. Up close, as for real furniture, the surface tells a chair
+from a cabinet of the same colour; without it a 14-pixel patch could not.
+
 Pixel (u, v) looks through its centre ((u + 0.5 - cx) / fx, (v + 0.5 - cy) / fy, 1) in OpenCV
 camera axes (x right, y down, z forward), so the ray parameter of a hit equals its camera z.
 """
@@ -10,6 +15,7 @@ import functools
 
 import numpy as np
 
+from pipeline.synth.catalog import KIND_BY_LABEL
 from pipeline.synth.raycast import cast, rowdot
 from pipeline.synth.scene_graph import Scene
 
@@ -18,6 +24,8 @@ RAY_DTYPE = np.float32
 AMBIENT = 0.45  # share of the albedo lit regardless of orientation; the rest is Lambertian
 CHECKER = 0.5  # floor tile side, metres
 STRIPE = 0.25  # wall stripe width, metres
+PATTERN_DEPTH = 0.5  # dark cells of an object's pattern keep half its albedo
+PATTERNS = ("plain", "bands", "stripes", "checks")
 # Room albedo table (0-255): light / dark oak floor tiles, light / dark wall stripes, ceiling.
 ROOM_RGB = np.array(
     [[176.0, 146, 108], [140, 112, 80], [214, 208, 196], [196, 190, 178], [232, 232, 228]]
@@ -62,6 +70,27 @@ def _room_albedo(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     return ROOM_RGB[row.astype(np.intp)]
 
 
+def pattern_cells(points: np.ndarray, pattern: str, period: float) -> np.ndarray:
+    """1 on the dark cells of `pattern` at world points [N, 3], else 0: bands alternate with
+    height, stripes along x + y (vertical on every wall-facing side), checks both."""
+    bands = np.floor(points[:, 2] / period)
+    stripes = np.floor((points[:, 0] + points[:, 1]) / period)
+    cells = {"plain": np.zeros(len(points)), "bands": bands, "stripes": stripes,
+             "checks": bands + stripes}[pattern]
+    return cells % 2
+
+
+def object_albedo(scene: Scene, points: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """Albedo [N, 3] (0-255) of object hits (`index` >= 0): colour times its kind's pattern."""
+    albedo = np.zeros((len(points), 3))
+    for k, obj in enumerate(scene.objects):
+        rows = np.flatnonzero(index == k)
+        kind = KIND_BY_LABEL[obj.label]
+        dark = pattern_cells(points[rows], kind.pattern, kind.period)
+        albedo[rows] = np.asarray(obj.rgb, dtype=np.float64) * (1 - PATTERN_DEPTH * dark)[:, None]
+    return albedo
+
+
 def render_color(
     scene: Scene, c2w: np.ndarray, K: np.ndarray, width: int, height: int
 ) -> np.ndarray:
@@ -70,8 +99,7 @@ def render_color(
     t, normals, index = cast(scene, origin, dirs)
     t = np.where(np.isfinite(t), t, 0.0)
     points = origin + t[:, None] * dirs
-    object_rgb = np.array([obj.rgb for obj in scene.objects] + [(0, 0, 0)], dtype=np.float64)
-    albedo = object_rgb[index]  # index -1 picks the placeholder row, painted over next
+    albedo = object_albedo(scene, points, index)
     room = index < 0
     albedo[room] = _room_albedo(points[room], normals[room])
     light = np.array([scene.room[0] / 2, scene.room[1] / 2, scene.room[2] - 0.1], RAY_DTYPE)

@@ -158,6 +158,10 @@ class VLM:
         """The projector's input for uint8 [n, S, S, 3]: the vision tower's hidden state at
         `vision_feature_layer` after the select strategy, [n, 729, vision width]; with
         `before` = k > 0 the hidden state k encoder layers earlier (an int layer only)."""
+        return self.vision_hidden(rgb, before)
+
+    def vision_hidden(self, rgb: torch.Tensor | np.ndarray, before: int = 0) -> torch.Tensor:
+        """`vision_features` with autograd, for training the tower (`pipeline.vlm.tower`)."""
         pixels = self.normalise(rgb)
         out = self.model.model.vision_tower(pixels, output_hidden_states=True, return_dict=True)
         layer = self.vision_feature_layer

@@ -29,11 +29,11 @@ IGNORE = -100
 
 @dataclasses.dataclass(frozen=True)
 class Example:
-    frame: int  # row of the feature table
-    keep: np.ndarray | None  # flat grid indices of the tokens shown; None: no image (blind)
+    frames: tuple[int, ...]  # rows of the feature table, one per block shown
+    keeps: tuple[np.ndarray, ...] | None  # per frame, flat grid indices shown; None: blind
     question: str
     answer: str
-    block: int = 0  # positions as if the tokens were block `block` of `blocks` 729-token blocks
+    slots: tuple[int, ...] = (0,)  # the block of each frame, of `blocks` 729-token blocks
     blocks: int = 1
 
 
@@ -41,10 +41,15 @@ class Example:
 class FrameSet:
     """Frames with their scene, per-patch object coverage [729, n] and frozen features."""
 
-    scenes: list[Scene]  # one per frame (shared objects)
+    scenes: list[Scene]  # one per frame (frames of a room share the object)
     coverage: list[np.ndarray]
     features: torch.Tensor  # [n_frames, 729, vision_hidden], float32
     tail: int = 0  # features are the input of the tower's last `tail` layers (which train)
+
+    def same_room(self, frame: int) -> list[int]:
+        """The rows of every frame of `frame`'s room, itself included."""
+        room = self.scenes[frame]
+        return [i for i, scene in enumerate(self.scenes) if scene is room]
 
 
 def tail_layers(model, tail: int) -> list[torch.nn.Module]:
@@ -72,28 +77,34 @@ def stratified_keep(rng: np.random.Generator, side: int, stride: int) -> np.ndar
 
 
 def draw(frames: FrameSet, rng: np.random.Generator, task: str, stride: int,
-         min_patches: float) -> Example | None:
-    """One caption (`task` "caption") or question ("qa") about a random frame; None when the
-    kept tokens show nothing to ask about."""
-    f = int(rng.integers(len(frames.scenes)))
+         min_patches: float, n_frames: int = 1) -> Example | None:
+    """One caption (`task` "caption") or question ("qa") about up to `n_frames` random
+    frames of one room (what any of them shows); None when the kept tokens show nothing to
+    ask about."""
+    first = int(rng.integers(len(frames.scenes)))
+    others = [f for f in frames.same_room(first) if f != first]
+    more = rng.permutation(others)[:n_frames - 1].tolist() if n_frames > 1 else []
+    shown = (first, *more)
+    scene = frames.scenes[first]
     side = int(round(frames.features.shape[1] ** 0.5))
-    keep = stratified_keep(rng, side, stride) if stride > 1 else np.arange(side * side)
-    cov = frames.coverage[f][keep]
-    share = cov.sum(axis=0) * stride * stride  # in full-grid patches
+    keeps = tuple(stratified_keep(rng, side, stride) if stride > 1 else np.arange(side * side)
+                  for _ in shown)
+    share = sum(frames.coverage[f][keep].sum(axis=0) for f, keep in zip(shown, keeps,
+                                                                        strict=True))
+    share = share * stride * stride  # in full-grid patches, summed over the frames
     seen = np.flatnonzero(share >= min_patches)
-    unsure = {frames.scenes[f].objects[k].label for k in np.flatnonzero((share > 0) &
-                                                                         (share < min_patches))}
-    sub = frames2d.sub_scene(frames.scenes[f], seen)
+    unsure = {scene.objects[k].label for k in np.flatnonzero((share > 0) & (share < min_patches))}
+    sub = frames2d.sub_scene(scene, seen)
     if task == "caption":
         if not len(seen):
             return None
-        return Example(f, keep, CAPTION_PROMPT, frames2d.caption(sub, share[seen]))
+        return Example(shown, keeps, CAPTION_PROMPT, frames2d.caption(sub, share[seen]))
     qas = [qa for qa in frames2d.frame_qas(sub, rng)
            if not any(label in qa.question for label in unsure)]
     if not qas:
         return None
     qa = qas[int(rng.integers(len(qas)))]
-    return Example(f, keep, qa.question, qa.answers[0])
+    return Example(shown, keeps, qa.question, qa.answers[0])
 
 
 def batch_inputs(vlm: VLM, examples: Sequence[Example], frames: FrameSet
@@ -108,25 +119,27 @@ def batch_inputs(vlm: VLM, examples: Sequence[Example], frames: FrameSet
     embed = model.get_input_embeddings()
     projector = model.model.multi_modal_projector
     image_id = model.config.image_token_id
-    shown = [ex.frame for ex in examples if ex.keep is not None]
+    shown = [f for ex in examples if ex.keeps is not None for f in ex.frames]
     features = frame_features(model, frames, shown) if shown else {}
     grid = frames.features.shape[1]
     rows, targets, places = [], [], []
     for ex in examples:
-        prompt = tokenizer(vlm.chat_prompt(ex.question, int(ex.keep is not None)),
+        prompt = tokenizer(vlm.chat_prompt(ex.question, int(ex.keeps is not None)),
                            add_special_tokens=False)["input_ids"]
         answer = tokenizer(ex.answer + "<|im_end|>", add_special_tokens=False)["input_ids"]
         ids = torch.tensor(prompt + answer)
         pieces = [embed(ids)]
         n_visual = 0
         position = torch.arange(len(ids))
-        if ex.keep is not None:
+        if ex.keeps is not None:
             at = prompt.index(image_id)
-            keep = torch.as_tensor(ex.keep)
-            visual = projector(features[ex.frame][keep])
+            keeps = [torch.as_tensor(keep) for keep in ex.keeps]
+            visual = torch.cat([projector(features[f][keep])
+                                for f, keep in zip(ex.frames, keeps, strict=True)])
             pieces = [pieces[0][:at], visual, pieces[0][at + 1:]]
             n_visual = len(visual) - 1
-            position = torch.cat([position[:at], at + ex.block * grid + keep,
+            blocks = [at + slot * grid + keep for slot, keep in zip(ex.slots, keeps, strict=True)]
+            position = torch.cat([position[:at], *blocks,
                                   at + ex.blocks * grid + torch.arange(len(ids) - at - 1)])
         places.append(position)
         rows.append(torch.cat(pieces))
@@ -173,6 +186,7 @@ class Recipe:
     blind_share: float
     instruction_share: float  # questions followed by the answer stage's short-answer line
     max_blocks: int = 1  # positions as in prompts of 1 .. max_blocks blocks of 729 tokens
+    max_frames: int = 1  # frames of one room per example, each in its own block (<= blocks)
     full_share: float = 0.0  # examples showing all 729 tokens of the frame
     warmup_steps: int = 50
     grad_clip: float = 1.0
@@ -185,15 +199,17 @@ def examples(frames: FrameSet, rng: np.random.Generator, recipe: Recipe, stage: 
     while len(out) < recipe.batch_size:
         task = "caption" if stage == 1 or rng.random() < recipe.caption_share else "qa"
         stride = 1 if rng.random() < recipe.full_share else recipe.stride
-        ex = draw(frames, rng, task, stride, recipe.min_patches)
+        blocks = int(rng.integers(1, recipe.max_blocks + 1))
+        n_frames = int(rng.integers(1, min(blocks, recipe.max_frames) + 1))
+        ex = draw(frames, rng, task, stride, recipe.min_patches, n_frames)
         if ex is None:
             continue
-        blocks = int(rng.integers(1, recipe.max_blocks + 1))
-        ex = dataclasses.replace(ex, block=int(rng.integers(blocks)), blocks=blocks)
+        slots = tuple(sorted(rng.choice(blocks, size=len(ex.frames), replace=False).tolist()))
+        ex = dataclasses.replace(ex, slots=slots, blocks=blocks)
         if task == "qa" and rng.random() < recipe.instruction_share:
             ex = dataclasses.replace(ex, question=f"{ex.question}\n{SHORT_ANSWER}")
         if stage == 2 and task == "qa" and rng.random() < recipe.blind_share:
-            ex = dataclasses.replace(ex, keep=None)
+            ex = dataclasses.replace(ex, keeps=None)
         out.append(ex)
     return out
 
@@ -238,17 +254,19 @@ def train(vlm: VLM, frames: FrameSet, recipe: Recipe, seed: int,
     return losses
 
 
-def heldout_questions(frames: FrameSet, n: int, stride: int, min_patches: float, seed: int
-                      ) -> list[Example]:
-    """`n` seeded questions about held-out frames (the same draw as training uses)."""
+def heldout_questions(frames: FrameSet, n: int, stride: int, min_patches: float, seed: int,
+                      n_frames: int = 1) -> list[Example]:
+    """`n` seeded questions about `n_frames` held-out frames of a room each (the same draw
+    as training uses), the frames in blocks 0 .. n_frames - 1 of as many."""
     rng = np.random.default_rng(seed)
     out: list[Example] = []
     for _ in range(100 * n):
         if len(out) == n:
             break
-        ex = draw(frames, rng, "qa", stride, min_patches)
+        ex = draw(frames, rng, "qa", stride, min_patches, n_frames)
         if ex is not None:
-            out.append(ex)
+            shown = len(ex.frames)
+            out.append(dataclasses.replace(ex, slots=tuple(range(shown)), blocks=shown))
     return out
 
 
@@ -261,7 +279,7 @@ def exact_match(vlm: VLM, frames: FrameSet, questions: Sequence[Example], blind:
         chunk = questions[start:start + batch]
         embeds = []
         for ex in chunk:
-            shown = dataclasses.replace(ex, keep=None if blind else ex.keep, answer="")
+            shown = dataclasses.replace(ex, keeps=None if blind else ex.keeps, answer="")
             x, _, _, _ = batch_inputs(vlm, [shown], frames)
             embeds.append(x[0, :-1])  # the empty answer's <|im_end|> is not part of the prompt
         for ex, pred in zip(chunk, vlm.generate_from_embeddings(embeds, max_new_tokens=8),

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-AMBIENT_MIN = 0.4  # the renderer's darkest shade is 0.45 x albedo
+AMBIENT_MIN = 0.2  # the darkest shade: 0.45 (ambient) x 0.5 (a dark pattern cell) x albedo
 
 
 def _inside(obj: dict, points: np.ndarray, pad: float = 0.01) -> np.ndarray:

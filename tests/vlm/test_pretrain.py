@@ -74,8 +74,8 @@ def test_batch_matches_prompt_embeddings_and_labels_only_the_answer(tiny_dir):
     vlm = VLM.load(str(tiny_dir))
     feats = torch.randn(2, 729, vlm.model.config.vision_config.hidden_size)
     keep = pretrain.stratified_keep(np.random.default_rng(1), 27, 3)
-    examples = [pretrain.Example(1, keep, "What color is the table?", "brown"),
-                pretrain.Example(0, None, "How many pillows are on the bed?", "two")]
+    examples = [pretrain.Example((1,), (keep,), "What color is the table?", "brown"),
+                pretrain.Example((0,), None, "How many pillows are on the bed?", "two")]
     x, mask, labels, positions = pretrain.batch_inputs(vlm, examples,
                                                        pretrain.FrameSet([], [], feats))
     with torch.no_grad():
@@ -95,7 +95,7 @@ def test_batch_matches_prompt_embeddings_and_labels_only_the_answer(tiny_dir):
     assert positions[0, :at].tolist() == list(range(at))
     assert positions[0, at:at + 81].tolist() == (at + keep).tolist()  # their full-grid places
     assert positions[0, at + 81] == at + 729  # the text goes on after the whole block
-    third = dataclasses.replace(examples[0], block=2, blocks=3)
+    third = dataclasses.replace(examples[0], slots=(2,), blocks=3)
     *_, pos3 = pretrain.batch_inputs(vlm, [third], pretrain.FrameSet([], [], feats))
     assert pos3[0, at:at + 81].tolist() == (at + 2 * 729 + keep).tolist()
     assert pos3[0, at + 81] == at + 3 * 729
@@ -111,3 +111,41 @@ def test_the_trainable_tail_reproduces_the_towers_features(tiny_dir):
         with torch.no_grad():
             out = pretrain.frame_features(vlm.model, frames, [1, 0])
         torch.testing.assert_close(torch.stack([out[0], out[1]]), ref, rtol=1e-5, atol=1e-5)
+
+
+def test_several_frames_sit_in_their_blocks(tiny_dir):
+    """Frames 1 and 0 in blocks 0 and 2 of 3: their tokens in that order, each at its
+    full-grid place in its block, the text after the third block."""
+    vlm = VLM.load(str(tiny_dir))
+    feats = torch.randn(2, 729, vlm.model.config.vision_config.hidden_size)
+    rng = np.random.default_rng(2)
+    keeps = (pretrain.stratified_keep(rng, 27, 3), pretrain.stratified_keep(rng, 27, 3))
+    ex = pretrain.Example((1, 0), keeps, "What color is the table?", "brown", (0, 2), 3)
+    x, _, _, positions = pretrain.batch_inputs(vlm, [ex], pretrain.FrameSet([], [], feats))
+    with torch.no_grad():
+        visual = [vlm.model.model.multi_modal_projector(feats[f, torch.as_tensor(k)])
+                  for f, k in ((1, keeps[0]), (0, keeps[1]))]
+        ref = vlm.prompt_embeddings(vlm.chat_prompt("What color is the table?", 2) + "brown",
+                                    visual)
+    torch.testing.assert_close(x[0, : len(ref)], ref)
+    at = vlm.tokenizer(vlm.chat_prompt("", 1), add_special_tokens=False)["input_ids"].index(
+        vlm.model.config.image_token_id)
+    assert positions[0, at:at + 81].tolist() == (at + keeps[0]).tolist()
+    assert positions[0, at + 81:at + 162].tolist() == (at + 2 * 729 + keeps[1]).tolist()
+    assert positions[0, at + 162] == at + 3 * 729
+
+
+def test_what_several_frames_show_adds_up(room):
+    """An object seen by a third of the needed patches in each of three frames counts."""
+    scene, _, _ = room
+    n = len(scene.objects)
+    coverage = [np.zeros((729, n), np.float32) for _ in range(3)]
+    for cov in coverage:
+        cov[:, 0] = 0.7 / 729  # 0.7 patches of object 0 per frame, spread thin
+    frames = pretrain.FrameSet([scene] * 3, coverage, torch.zeros(3, 729, 4))
+    assert frames.same_room(1) == [0, 1, 2]
+    one = pretrain.draw(frames, np.random.default_rng(0), "caption", 1, 2.0, n_frames=1)
+    three = pretrain.draw(frames, np.random.default_rng(0), "caption", 1, 2.0, n_frames=3)
+    assert one is None  # 0.7 patches: not seen
+    assert sorted(three.frames) == [0, 1, 2]
+    assert three.answer.startswith(f"{scene.objects[0].color} {scene.objects[0].label}")
