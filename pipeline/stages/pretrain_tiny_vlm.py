@@ -62,6 +62,8 @@ class PretrainTinyVLMParams:
     max_blocks: int = param(4, ge=1)  # training positions as in prompts of up to 4 blocks
     max_frames: int = param(1, ge=1)  # frames of one room per example, a block each
     full_share: float = param(0.0, ge=0, le=1)  # examples with all 729 tokens of the frame
+    full_steps: int = param(0, ge=0)  # stage 3: questions with every frame's whole grid
+    full_batch: int = param(8, ge=1)  # examples per stage-3 step (up to 4 x 729 tokens each)
     vision_layers_trained: int = param(0, ge=0)  # the tower's last layers that train (0: frozen)
     eval_questions: int = param(400, ge=1)
     feature_batch: int = param(16, ge=1)
@@ -168,8 +170,9 @@ def run(params: PretrainTinyVLMParams, widths: TinyVLMParams, synth: SynthParams
     recipe = pretrain.Recipe(params.caption_steps, params.qa_steps, params.batch_size, params.lr,
                              params.stride, params.min_patches, params.caption_share,
                              params.blind_share, params.instruction_share, params.max_blocks,
-                             params.max_frames, params.full_share)
-    total = params.caption_steps + params.qa_steps
+                             params.max_frames, params.full_share, params.full_steps,
+                             params.full_batch)
+    total = params.caption_steps + params.qa_steps + params.full_steps
 
     def log(step: int, loss: float) -> None:
         if (step + 1) % LOG_EVERY == 0:

@@ -188,17 +188,21 @@ class Recipe:
     max_blocks: int = 1  # positions as in prompts of 1 .. max_blocks blocks of 729 tokens
     max_frames: int = 1  # frames of one room per example, each in its own block (<= blocks)
     full_share: float = 0.0  # examples showing all 729 tokens of the frame
+    full_steps: int = 0  # stage 3: stage-2 batches of `full_batch` examples, whole grids only
+    full_batch: int = 8
     warmup_steps: int = 50
     grad_clip: float = 1.0
 
 
 def examples(frames: FrameSet, rng: np.random.Generator, recipe: Recipe, stage: int
              ) -> list[Example]:
-    """One batch of stage 1 (captions) or stage 2 (questions, captions, blind) examples."""
+    """One batch of stage 1 (captions), stage 2 (questions, captions, blind) or stage 3 (as 2,
+    every frame's whole 27 x 27 grid: the density the pipeline's prompts have) examples."""
     out: list[Example] = []
-    while len(out) < recipe.batch_size:
+    while len(out) < (recipe.full_batch if stage == 3 else recipe.batch_size):
         task = "caption" if stage == 1 or rng.random() < recipe.caption_share else "qa"
-        stride = 1 if rng.random() < recipe.full_share else recipe.stride
+        whole = stage == 3 or rng.random() < recipe.full_share
+        stride = 1 if whole else recipe.stride
         blocks = int(rng.integers(1, recipe.max_blocks + 1))
         n_frames = int(rng.integers(1, min(blocks, recipe.max_frames) + 1))
         ex = draw(frames, rng, task, stride, recipe.min_patches, n_frames)
@@ -208,7 +212,7 @@ def examples(frames: FrameSet, rng: np.random.Generator, recipe: Recipe, stage: 
         ex = dataclasses.replace(ex, slots=slots, blocks=blocks)
         if task == "qa" and rng.random() < recipe.instruction_share:
             ex = dataclasses.replace(ex, question=f"{ex.question}\n{SHORT_ANSWER}")
-        if stage == 2 and task == "qa" and rng.random() < recipe.blind_share:
+        if stage > 1 and task == "qa" and rng.random() < recipe.blind_share:
             ex = dataclasses.replace(ex, keeps=None)
         out.append(ex)
     return out
@@ -225,7 +229,7 @@ def train(vlm: VLM, frames: FrameSet, recipe: Recipe, seed: int,
         layer.requires_grad_(True)
     trainable = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(trainable, lr=recipe.lr, weight_decay=0.0)
-    total = recipe.caption_steps + recipe.qa_steps
+    total = recipe.caption_steps + recipe.qa_steps + recipe.full_steps
 
     def factor(step: int) -> float:
         warm = min(1.0, (step + 1) / recipe.warmup_steps)
@@ -236,7 +240,9 @@ def train(vlm: VLM, frames: FrameSet, recipe: Recipe, seed: int,
     model.train()
     losses = []
     for step in range(total):
-        batch = examples(frames, rng, recipe, 1 if step < recipe.caption_steps else 2)
+        stage = 1 if step < recipe.caption_steps else (
+            2 if step < recipe.caption_steps + recipe.qa_steps else 3)
+        batch = examples(frames, rng, recipe, stage)
         x, mask, labels, positions = batch_inputs(vlm, batch, frames)
         loss = model(inputs_embeds=x, attention_mask=mask, labels=labels,
                      position_ids=positions).loss

@@ -14,7 +14,8 @@ from pipeline.vlm.model import VLM
 from pipeline.vlm.tiny import TinyVLMParams
 
 TINY = dict(n_scenes=2, heldout_scenes=1, frames_per_scene=2, tower_steps=2, tower_batch=2,
-            caption_steps=2, qa_steps=3, batch_size=4, max_frames=2, eval_questions=3)
+            caption_steps=2, qa_steps=3, batch_size=4, max_frames=2, eval_questions=3,
+            full_steps=2, full_batch=2)
 
 
 def digest(folder) -> dict[str, str]:
