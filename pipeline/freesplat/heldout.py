@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from pipeline.freesplat.data import SceneStore
-from pipeline.freesplat.losses import psnr
+from pipeline.freesplat.losses import abs_rel, psnr
 from pipeline.freesplat.render import render
 
 RENDER_BATCH = 8  # held-out views rendered per call
@@ -40,12 +40,6 @@ class Baseline:
 def heldout_rows(store: SceneStore) -> np.ndarray:
     """The frames of the store that are not context views."""
     return np.setdiff1d(np.arange(store.n_frames), store.context)
-
-
-def abs_rel(depth: torch.Tensor, gt: torch.Tensor) -> float:
-    """Mean |d - gt| / gt over the pixels with a sensor reading."""
-    valid = gt > 0
-    return float(((depth - gt).abs() / gt)[valid].mean())
 
 
 @torch.no_grad()

@@ -91,9 +91,14 @@ def log_depth_l1(depth: Tensor, depth_gt: Tensor) -> Tensor:
     """Mean |log depth - log depth_gt| over the pixels with a reading (depth_gt > 0): scale
     free, so near and far surfaces weigh alike, as abs-rel weighs them."""
     valid = depth_gt > 0
-    if not bool(valid.any()):
-        return depth.sum() * 0.0
-    return (depth[valid].clamp(min=1e-3).log() - depth_gt[valid].log()).abs().mean()
+    error = (depth.clamp(min=1e-3).log() - depth_gt.clamp(min=1e-3).log()).abs()
+    return torch.where(valid, error, 0.0).sum() / valid.sum().clamp(min=1)
+
+
+def abs_rel(depth: Tensor, gt: Tensor) -> float:
+    """Depth abs-rel: mean |d - gt| / gt over the pixels with a sensor reading (gt > 0)."""
+    valid = gt > 0
+    return float(((depth - gt).abs() / gt)[valid].mean())
 
 
 def psnr(mse: float) -> float:

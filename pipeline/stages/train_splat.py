@@ -52,7 +52,7 @@ from pipeline.freesplat.data import (
     read_batch,
     sample_batch,
 )
-from pipeline.freesplat.losses import BACKBONE_WEIGHTS, LossWeights, SplatLoss
+from pipeline.freesplat.losses import BACKBONE_WEIGHTS, LossWeights, SplatLoss, abs_rel
 from pipeline.freesplat.model import SplatModel, build_model, save_model
 from pipeline.freesplat.released_checkpoint import load_released_splat
 from pipeline.freesplat.render import render
@@ -148,9 +148,7 @@ def evaluate(
         ctx = scene.frames(rows, device, codes=False, depth=True)
         gaussians, depth = model(ctx.rgb, ctx.K, ctx.c2w)
         if ctx.depth is not None:
-            gt = ctx.depth
-            valid = gt > 0
-            sums["abs_rel"].append(float(((depth - gt).abs() / gt)[valid].mean()))
+            sums["abs_rel"].append(abs_rel(depth, ctx.depth))
         if params.eval_targets:
             tgt = scene.frames(context_indices(frames, params.eval_targets, frames // 2), device)
             out = render(gaussians, tgt.c2w, tgt.K, scene.size)

@@ -194,6 +194,17 @@ class Recipe:
     grad_clip: float = 1.0
 
 
+def warmup_cosine(opt: torch.optim.Optimizer, warmup: int, total: int
+                  ) -> torch.optim.lr_scheduler.LambdaLR:
+    """Linear warm-up over `warmup` steps, then cosine decay to 0 at step `total`."""
+
+    def factor(step: int) -> float:
+        warm = min(1.0, (step + 1) / warmup)
+        return warm * 0.5 * (1 + np.cos(np.pi * min(step, total) / total))
+
+    return torch.optim.lr_scheduler.LambdaLR(opt, factor)
+
+
 def examples(frames: FrameSet, rng: np.random.Generator, recipe: Recipe, stage: int
              ) -> list[Example]:
     """One batch of stage 1 (captions), stage 2 (questions, captions, blind) or stage 3 (as 2,
@@ -230,12 +241,7 @@ def train(vlm: VLM, frames: FrameSet, recipe: Recipe, seed: int,
     trainable = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(trainable, lr=recipe.lr, weight_decay=0.0)
     total = recipe.caption_steps + recipe.qa_steps + recipe.full_steps
-
-    def factor(step: int) -> float:
-        warm = min(1.0, (step + 1) / recipe.warmup_steps)
-        return warm * 0.5 * (1 + np.cos(np.pi * min(step, total) / total))
-
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, factor)
+    sched = warmup_cosine(opt, recipe.warmup_steps, total)
     rng = np.random.default_rng(seed)
     model.train()
     losses = []

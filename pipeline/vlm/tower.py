@@ -19,6 +19,7 @@ from torch import nn
 from pipeline.synth.catalog import KINDS, PALETTE
 from pipeline.synth.scene_graph import Scene
 from pipeline.vlm.model import VLM
+from pipeline.vlm.pretrain import warmup_cosine
 
 LABELS = [kind.label for kind in KINDS]
 COLOURS = list(PALETTE)
@@ -71,12 +72,7 @@ def train_tower(vlm: VLM, rgb: np.ndarray, kinds: torch.Tensor, colours: torch.T
     for p in tower.parameters():
         p.requires_grad_(True)
     opt = torch.optim.AdamW(params, lr=recipe.lr, weight_decay=0.0)
-
-    def factor(step: int) -> float:
-        warm = min(1.0, (step + 1) / recipe.warmup_steps)
-        return warm * 0.5 * (1 + np.cos(np.pi * step / recipe.steps))
-
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, factor)
+    sched = warmup_cosine(opt, recipe.warmup_steps, recipe.steps)
     tower.train()
     losses = []
     for step in range(recipe.steps):

@@ -9,7 +9,8 @@ import torch
 from freesplat.wall import tiny_params, write_scene
 
 from pipeline.freesplat.data import open_scene
-from pipeline.freesplat.heldout import Baseline, abs_rel, heldout_rows, scene_geometry
+from pipeline.freesplat.heldout import Baseline, heldout_rows, scene_geometry
+from pipeline.freesplat.losses import abs_rel
 from pipeline.freesplat.model import FreeSplat
 
 
