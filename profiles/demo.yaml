@@ -80,7 +80,7 @@ pretrain_tiny_vlm:  # splattalk pretrain-tiny-vlm: 2D captions + questions of it
   max_blocks: 4  # token positions as in prompts of 1..4 blocks (the pipeline's layout)
   max_frames: 4  # frames of one room per example, one block each: what the 2D baseline shows
   full_share: 0.0  # examples with all 729 tokens (0.03 made steps ~4x slower: batches pad to 760)
-  full_steps: 0  # stage 3: questions on whole 729-token grids, batches of full_batch
+  full_steps: 200  # stage 3: questions on whole 729-token grids, batches of full_batch
   full_batch: 8
   vision_layers_trained: 0  # the vision tower stays frozen
   eval_questions: 300

@@ -80,7 +80,7 @@ pretrain_tiny_vlm:  # splattalk pretrain-tiny-vlm: 2D captions + questions of it
   max_blocks: 4  # token positions as in prompts of 1..4 blocks (the pipeline's layout)
   max_frames: 4  # frames of one room per example, one block each: what the 2D baseline shows
   full_share: 0.0  # examples with all 729 tokens (0.03 made steps ~4x slower: batches pad to 760)
-  full_steps: 0  # stage 3: questions on whole 729-token grids, batches of full_batch
+  full_steps: 200  # stage 3: questions on whole 729-token grids, batches of full_batch
   full_batch: 8
   vision_layers_trained: 0  # the vision tower stays frozen
   eval_questions: 300
@@ -175,7 +175,7 @@ lora:  # the optional finetune stage; when disabled it writes data/lora/disabled
   seed: 0
 
 train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values beside each
-  steps: 300  # learn profile
+  steps: 1500  # learn profile
   context_views: 4  # paper: 100
   target_views: 2  # paper: 100
   view_sampler: released  # from the whole pool per step (as released) | fixed: context only

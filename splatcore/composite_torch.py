@@ -1,8 +1,11 @@
 """Reference compositor in plain PyTorch (CPU or CUDA); autograd provides the backward.
 
 All tiles advance together, one chunk of their depth-sorted Gaussians per step, so memory per
-step is [tiles, tile pixels, chunk]; tiles that are exhausted or fully opaque drop out. Each step
-is checkpointed, so autograd keeps only the per-pixel transmittance between steps.
+step is [tiles, tile pixels, chunk]; tiles that are exhausted or fully opaque drop out. When the
+activations autograd would keep for the whole pass exceed `CHECKPOINT_ABOVE_BYTES`, each step is
+checkpointed, so autograd keeps only the per-pixel transmittance between steps and the backward
+pass recomputes the step; below it (small images, as in training at 32 x 32) nothing is
+recomputed, which halves the backward time.
 """
 
 from functools import partial
@@ -19,6 +22,15 @@ ALPHA_MAX = 0.99  # as in 3DGS (Inria); gsplat uses 0.999
 ALPHA_MIN = 1 / 255  # Gaussians fainter than this at a pixel are skipped
 T_STOP = 1e-4  # a pixel stops before the Gaussian that would bring T to this or below
 CHUNK = 128  # Gaussians per tile per step (128 measured 6x faster than 32 on CPU)
+CHECKPOINT_ABOVE_BYTES = 1 << 30  # activations kept for backward beyond this: checkpoint steps
+BYTES_KEPT_PER_PAIR = 16 * 4  # about 16 float32 [tiles, pixels, chunk] tensors per step
+
+
+def activation_bytes(counts: Tensor, n_pix: int, n_channels: int) -> int:
+    """What autograd keeps over the whole pass without checkpoints: every (tile, pixel, chunk
+    slot) pair of every step, plus each step's gathered values (an upper bound: no early stop)."""
+    slots = int((-(-counts // CHUNK)).sum()) * CHUNK
+    return slots * (n_pix * BYTES_KEPT_PER_PAIR + n_channels * 4)
 
 
 def tile_pixel_centres(bins: Bins) -> tuple[Tensor, Tensor]:
@@ -93,7 +105,8 @@ def composite(
     n_pix = bins.tile_size**2
     inputs = (proj.means2d, proj.conics, opacities, values, proj.depths)
     step = _composite_chunk
-    if torch.is_grad_enabled() and any(t.requires_grad for t in inputs):
+    needs_grad = torch.is_grad_enabled() and any(t.requires_grad for t in inputs)
+    if needs_grad and activation_bytes(counts, n_pix, values.shape[1]) > CHECKPOINT_ABOVE_BYTES:
         step = partial(checkpoint, _composite_chunk, use_reentrant=False)
 
     out = values.new_zeros(n_tiles, n_pix, values.shape[1])

@@ -203,6 +203,12 @@ def check(params: Any, where: str, prefix: str = "") -> None:
             raise InputError(where, prefix + problem)
 
 
+def params_file_given(path: Path) -> bool:
+    """Whether to read `path`: it exists, or it names a file other than the default (a
+    `--params` typo is then read_yaml's 'not found' error, not a silent run on defaults)."""
+    return path.exists() or path != DEFAULT_PARAMS
+
+
 def read_yaml(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise InputError(path, "params file not found")
@@ -275,10 +281,10 @@ def load_section(
     overrides: dict[str, Any] | None = None,
 ) -> P:
     """The `section` of the params file as a checked `cls`, then the CLI's `overrides`; a
-    missing file or section gives the defaults."""
+    missing section, or a missing default `params.yaml`, gives the defaults."""
     where = f"{path} [{section}]"
     values: Any = {}
-    if path.exists():
+    if params_file_given(path):
         values = read_yaml(path).get(section) or {}
         if not isinstance(values, dict):
             raise InputError(path, f"section '{section}' must be a mapping")
@@ -291,7 +297,7 @@ def load_top_level(
     """The top-level keys of the params file that are fields of `cls` (the other top-level
     keys are sections), checked, then the CLI's `overrides`."""
     values: dict[str, Any] = {}
-    if path.exists():
+    if params_file_given(path):
         data = read_yaml(path)
         values = {name: data[name] for name in field_specs(cls) if name in data}
     params = from_mapping(cls, values, str(path))

@@ -120,6 +120,10 @@ def test_the_error_names_the_file_read_not_params_yaml(workdir: Path):
     fails_with(workdir, SAMPLE, expected, "sample_frames:\n  splat_height: -4\n")
 
 
+def test_a_params_file_that_is_not_there_is_an_error_not_the_defaults(workdir: Path):
+    fails_with(workdir, [*SAMPLE, "--params", "typo.yaml"], "typo.yaml: params file not found")
+
+
 def test_an_unknown_sampler_in_the_top_level_key(workdir: Path):
     args = ["select-tokens", "--out", "selected"]
     fails_with(

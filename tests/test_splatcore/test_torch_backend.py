@@ -5,6 +5,7 @@ import pytest
 import torch
 
 import splatcore
+from splatcore import composite_torch
 
 NEAR, FAR, EPS2D = 0.01, 1e10, 0.3
 
@@ -91,7 +92,11 @@ def test_culling_and_transparent_view(make_scene):
     assert out.alpha[:-1].max() > 0.9
 
 
-def test_gradcheck_float64(make_scene):
+@pytest.mark.parametrize("checkpointed", [False, True])
+def test_gradcheck_float64(make_scene, monkeypatch, checkpointed):
+    """Both backward paths: autograd through every step, and checkpointed steps recomputed."""
+    budget = 0 if checkpointed else composite_torch.CHECKPOINT_ABOVE_BYTES
+    monkeypatch.setattr(composite_torch, "CHECKPOINT_ABOVE_BYTES", budget)
     scene = make_scene(4, n=6, n_cams=2, width=13, height=10, n_features=2, dtype=torch.float64)
     names = ["means", "quats", "scales", "opacities", "colors", "features"]
     scene["opacities"] = scene["opacities"].clamp(max=0.9)  # away from the 0.99 clamp's kink
@@ -123,3 +128,10 @@ def test_auto_backend_is_torch_on_cpu(make_scene):
     scene = make_scene(6, n_cams=1)
     auto, torch_out = (splatcore.rasterize(**scene, backend=b) for b in ("auto", "torch"))
     assert torch.equal(auto.rgb, torch_out.rgb) and torch.equal(auto.features, torch_out.features)
+
+
+def test_activation_bytes_counts_chunk_slots():
+    """Tiles of 0, 1, 128 and 129 Gaussians take 0 + 1 + 1 + 2 chunk steps of 128 slots."""
+    counts = torch.tensor([0, 1, 128, 129])
+    per_slot = 256 * composite_torch.BYTES_KEPT_PER_PAIR + 7 * 4
+    assert composite_torch.activation_bytes(counts, 256, 7) == 4 * 128 * per_slot
