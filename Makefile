@@ -18,10 +18,10 @@ demo: setup
 	$(RUN) $(BIN)/dvc repro
 
 test: setup
-	$(RUN) $(BIN)/pytest -n 2 --dist loadfile
+	$(RUN) $(BIN)/pytest -n 2 --dist loadfile --no-loadscope-reorder
 
 test-fast: setup
-	$(RUN) $(BIN)/pytest -n 2 --dist loadfile -m "not slow"
+	$(RUN) $(BIN)/pytest -n 2 --dist loadfile --no-loadscope-reorder -m "not slow"
 
 lint: setup
 	$(BIN)/ruff check .

@@ -2,7 +2,10 @@
 gsplat.
 
 Times `rasterize` forward and forward+backward over a grid of Gaussian counts, view layouts
-and channel counts (RGB, RGB + 256 features), and prints one table with the ratios. On CPU
+and channel counts (RGB, RGB + 256 features), and prints one table with the ratios.
+`torch-ckpt` is the torch backend with every compositing step checkpointed (what it does
+above `composite_torch.CHECKPOINT_ABOVE_BYTES`), beside `torch`, which checkpoints only
+above that budget: their ratio is what the budget saves on small images. On CPU
 only the torch backend runs, and triton too where TRITON_INTERPRET=1 (interpreted, for
 testing the benchmark, not its speed); gsplat needs CUDA.
 
@@ -20,13 +23,15 @@ from collections.abc import Callable
 import torch
 
 import splatcore
+from splatcore import composite_torch
 from splatcore.cameras import orbit
 
 # name: (views, width, height); 100 views at 32x32 is the paper's training step.
 LAYOUTS = {"100x32": (100, 32, 32), "10x32": (10, 32, 32), "1x32": (1, 32, 32),
            "1x256": (1, 256, 256), "1x512": (1, 512, 512)}  # fmt: skip
-BACKENDS = ("triton", "triton-tf32", "torch", "gsplat")
-RATIOS = (("torch", "triton"), ("gsplat", "triton"), ("gsplat", "triton-tf32"))
+BACKENDS = ("triton", "triton-tf32", "torch", "torch-ckpt", "gsplat")
+RATIOS = (("torch", "triton"), ("gsplat", "triton"), ("gsplat", "triton-tf32"),
+          ("torch-ckpt", "torch"))
 
 
 def make_scene(n: int, layout: str, n_features: int, device: torch.device) -> dict:
@@ -59,9 +64,17 @@ def renderer(backend: str, scene: dict) -> Callable[[], torch.Tensor]:
         return lambda: rasterization(*args, values, *cams, packed=False)[0]
 
     name, precision = ("triton", "tf32") if backend == "triton-tf32" else (backend, "ieee")
+    budget = composite_torch.CHECKPOINT_ABOVE_BYTES
+    if backend == "torch-ckpt":
+        name, budget = "torch", 0
 
     def render() -> torch.Tensor:
-        out = splatcore.rasterize(**scene, backend=name, precision=precision)
+        default = composite_torch.CHECKPOINT_ABOVE_BYTES
+        composite_torch.CHECKPOINT_ABOVE_BYTES = budget
+        try:
+            out = splatcore.rasterize(**scene, backend=name, precision=precision)
+        finally:
+            composite_torch.CHECKPOINT_ABOVE_BYTES = default
         return torch.cat([v for v in (out.rgb, out.features) if v is not None], -1)
 
     return render
@@ -121,7 +134,7 @@ def measure(step: Callable[[], None], device: torch.device, repeats: int, warmup
 
 
 def available(backend: str, device: torch.device) -> bool:
-    if backend == "torch":
+    if backend.startswith("torch"):
         return True
     if device.type != "cuda":
         return backend.startswith("triton") and os.environ.get("TRITON_INTERPRET") == "1"

@@ -89,7 +89,9 @@ def test_dvc_repro_on_the_released_checkpoints_then_status_is_clean(clone: Path)
         parquet = clone / "data" / "gaussians" / f"{store.stem}.parquet"
         codes = read_parquet(parquet, ["codes"])["codes"]
         assert codes.shape == (len(gaussians.codes), CODE_DIM)
-        np.testing.assert_allclose(codes, gaussians.codes.numpy(), rtol=1e-4, atol=1e-5)
+        # float32 through a network, the stage on one thread and this process on several: sums
+        # in another order. A run measured 3 of 64,640 values off by up to 2e-5 (codes of |4|).
+        np.testing.assert_allclose(codes, gaussians.codes.numpy(), rtol=1e-4, atol=1e-4)
         assert read_metadata(parquet)["scene_id"] == store.stem
     for dataset in ("scanqa", "sqa3d", "msqa"):
         assert (clone / "data" / "answers" / f"{dataset}.jsonl").stat().st_size > 0, dataset

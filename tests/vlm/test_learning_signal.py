@@ -72,8 +72,9 @@ def test_colour_comes_from_the_tokens_and_breaks_with_them(world):
         torch.set_num_threads(threads)
     scores = dict(right=right, blind=blind, wrong_frame=wrong_frame, bgr=bgr,
                   misordered=misordered, scaled=scaled)
-    # Measured (110 colour questions of 20 rooms): right 0.327, blind 0.073, wrong frame
-    # 0.045, BGR 0.0, scaled 0.309.
+    print(scores)
+    # Measured (110 colour questions of 20 rooms, the shipped model): right 0.327, blind
+    # 0.073, wrong frame 0.118, BGR 0.0, channels rolled 0.127, scaled 0.291.
     assert right >= blind + 0.2, scores
     for broken in (wrong_frame, bgr, misordered):
         assert broken <= blind + 0.1, scores
