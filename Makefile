@@ -18,7 +18,7 @@ demo: setup
 	$(RUN) $(BIN)/dvc repro
 
 test: setup
-	$(RUN) $(BIN)/pytest -n 2 --dist loadfile --no-loadscope-reorder
+	$(RUN) $(BIN)/pytest -n 2 --dist loadfile --no-loadscope-reorder --durations=20
 
 test-fast: setup
 	$(RUN) $(BIN)/pytest -n 2 --dist loadfile --no-loadscope-reorder -m "not slow"

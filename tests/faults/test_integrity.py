@@ -217,10 +217,18 @@ def export(root: Path, out: Path) -> list[Path]:
     )  # fmt: skip
 
 
+def defaults_file(folder: Path) -> Path:
+    """A params file with no sections, so every stage runs on its defaults; beside `folder`,
+    not in it (the tests compare the folder's files before and after)."""
+    path = folder.parent / f"{folder.name}-defaults.yaml"
+    path.write_text("{}\n")
+    return path
+
+
 def export_args(root: Path, out: Path) -> list[str]:
     return ["export-gaussians", "--views", str(root / "views"), "--splat", str(root / "splat"),
             "--out", str(out / "gaussians"), "--previews", str(out / "previews"),
-            "--params", str(out / "none.yaml"), "--device", "cpu"]  # fmt: skip
+            "--params", str(defaults_file(out)), "--device", "cpu"]  # fmt: skip
 
 
 def test_changed_codes_with_the_old_metadata_are_caught(walls: Path, tmp_path: Path):
@@ -247,7 +255,7 @@ def test_flipped_bytes_in_a_gaussians_file_are_one_line_and_rebuilt(walls: Path,
     flip(path, column.data_page_offset + column.total_compressed_size // 2)
     line = error_line(["select-tokens", "--gaussians", str(root / "gaussians"), "--out",
                        str(root / "selected"), "--sampler", "fps", "--params",
-                       str(root / "none.yaml")])  # fmt: skip
+                       str(defaults_file(root))])  # fmt: skip
     assert line.startswith(f"{path}: ") and "damaged" in line
     assert [p.name for p in (root / "selected").iterdir()] == ["wall0000_00.parquet"]
     assert export(walls, root) == [path]

@@ -104,7 +104,8 @@ def test_the_sampler_is_the_top_level_params_key(tmp_path: Path):
     assert read_sampler(tmp_path / "params.yaml") == "fps"
     (tmp_path / "other.yaml").write_text("select_tokens:\n  n_blocks: 2\n")
     assert read_sampler(tmp_path / "other.yaml") == "entropy"
-    assert read_sampler(tmp_path / "missing.yaml") == "entropy"
+    with pytest.raises(InputError, match="params file not found"):  # a typo is not a default
+        read_sampler(tmp_path / "missing.yaml")
 
 
 def test_cli_reads_the_top_level_sampler(inputs: Path):

@@ -27,4 +27,6 @@ def test_gpu_check_tiny(tmp_path):
     triton_fwd, triton_both, _, tf32_fwd, tf32_both, _, torch_fwd, torch_both = cells[3:11]
     for cell in (triton_fwd, triton_both, tf32_fwd, tf32_both, torch_fwd, torch_both):
         assert float(cell) > 0
-    assert cells[-3].endswith("x"), "torch/triton ratio"
+    (head,) = [line for line in text.splitlines() if line.startswith("| N | views |")]
+    names = [c.strip() for c in head.strip("|").split("|")]
+    assert cells[names.index("torch/triton")].endswith("x"), "torch/triton ratio"
