@@ -19,6 +19,7 @@ import json
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -39,10 +40,21 @@ ALL_BLOCKS = 44  # the paper's 32,076 tokens; a scene with fewer Gaussians gives
 TYPES = ("colour", "counting", "existence", "spatial", "all")
 
 
-def stage(*args: str) -> None:
-    """One pipeline command, as `splattalk` runs it; a failure stops the benchmark."""
+def stage(*args: str, log: Path | None = None) -> None:
+    """One pipeline command, as `splattalk` runs it; a failure stops the benchmark. With
+    `log`, its output goes to that file (runs side by side would interleave theirs)."""
     print("$ splattalk", " ".join(args), flush=True)
-    subprocess.run([sys.executable, "-m", "pipeline.cli", *args], check=True)
+    command = [sys.executable, "-m", "pipeline.cli", *args]
+    start = time.time()
+    if log is None:
+        subprocess.run(command, check=True)
+    else:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with log.open("w") as out:
+            done = subprocess.run(command, stdout=out, stderr=subprocess.STDOUT)
+        if done.returncode:
+            sys.exit(f"splattalk {args[0]} failed (exit {done.returncode}): see {log}")
+    print(f"  {args[0]}: {time.time() - start:.0f} s", flush=True)
 
 
 def variant(profile: dict, work: Path, name: str, sampler: str, n_blocks: int,
@@ -131,6 +143,8 @@ def main() -> None:
                     help="a trained tiny VLM (default: the profile's extract_tokens.model, "
                          "the shipped models/tiny-llava-ov-2d; trained into it when missing)")
     ap.add_argument("--out", type=Path, default=None, help="write the tables (markdown) here")
+    ap.add_argument("--jobs", type=int, default=2,
+                    help="select + answer variants run side by side (one thread each)")
     args = ap.parse_args()
     t0 = time.time()
     w, p = args.work, str(args.params)
@@ -177,21 +191,27 @@ def main() -> None:
     runs += [(s, n_blocks, f"SplatTalk zero-shot, {s}, {n_blocks} blocks") for s in SAMPLERS]
     runs += [("entropy", 1, "SplatTalk zero-shot, entropy, 1 block"),
              ("entropy", ALL_BLOCKS, "SplatTalk zero-shot, entropy, all blocks")]
-    for sampler, blocks, name in runs:
+
+    def select_and_answer(sampler: str, blocks: int) -> None:
         key = f"{sampler}_{blocks}"
-        first = sampler == "frames"  # its answer stage also answers blind (answer.blind)
-        params = str(variant(profile, w, key, sampler, blocks, blind=first))
+        # the frames run's answer stage also answers blind (answer.blind)
+        params = str(variant(profile, w, key, sampler, blocks, blind=sampler == "frames"))
         stage("select-tokens", "--params", params, "--gaussians", str(w / "gaussians"),
               "--tokens", str(w / "tokens"), "--ae", str(w / "ae"), "--out",
-              str(w / "selected" / key))
+              str(w / "selected" / key), log=w / "logs" / f"select_{key}.log")
         stage("answer", "--params", params, "--qa", str(w / "qa"), "--selected",
               str(w / "selected" / key), "--gaussians", str(w / "gaussians"), "--ae",
               str(w / "ae"), "--tokens", str(w / "tokens"), "--lora", str(w / "lora"), "--out",
-              str(w / "answers" / key))
-        if first:
+              str(w / "answers" / key), log=w / "logs" / f"answer_{key}.log")
+
+    with ThreadPoolExecutor(args.jobs) as pool:
+        list(pool.map(lambda run: select_and_answer(run[0], run[1]), runs))
+    for sampler, blocks, name in runs:
+        answers = w / "answers" / f"{sampler}_{blocks}"
+        if sampler == "frames":
             rows["blind: the same VLM, no visual tokens"] = answers_em(
-                w / "answers" / key / "scanqa.blind.jsonl")
-        rows[name] = answers_em(w / "answers" / key / "scanqa.jsonl")
+                answers / "scanqa.blind.jsonl")
+        rows[name] = answers_em(answers / "scanqa.jsonl")
     geo = geometry(w / "views", w / "targets", w / "splat", val_ids, train_ids)
     n_q = len(read_dataset("scanqa", w / "qa", "val", {}))
     text = (table(rows, n_q, len(val_ids)) + "\n" + geometry_table(geo)

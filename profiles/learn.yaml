@@ -1,5 +1,5 @@
-# The learning profile (benchmarks/learning.py, docs/learning.md): the demo with 12 training
-# and 8 held-out rooms, 40 questions per room, 4 blocks, the pretrained tiny VLM
+# The learning profile (benchmarks/learning.py, docs/learning.md): the demo with 24 training
+# and 12 held-out rooms, 40 questions per room, 4 blocks, the pretrained tiny VLM
 # (`splattalk pretrain-tiny-vlm --params profiles/learn.yaml --out models/tiny-llava-ov-2d`).
 
 # What the run reads: the demo's synth writes these; a real profile names the user's folders.
@@ -14,8 +14,8 @@ scenes:  # which scene folders of scenes_root the run processes
 synth:  # procedural rooms for the demo and CI, written to data/synth/{scenes,qa,splits}
   enabled: true  # false (real profiles): checks the three roots, writes only disabled.json
   seed: 0
-  n_train_scenes: 12  # learn profile
-  n_val_scenes: 8  # learn profile
+  n_train_scenes: 24  # learn profile
+  n_val_scenes: 12  # learn profile
   frames_per_scene: 40
   color_width: 320  # colour and depth at different resolutions, as in ScanNet
   color_height: 240
@@ -101,7 +101,7 @@ train_ae:  # one autoencoder over the training scenes: D -> C on the unit sphere
   lr: 1.0e-3  # paper: 1e-4 (AdamW)
   weight_decay: 0.01  # paper: torch's AdamW default, 0.01
   batch_size: 256  # paper: 256 (per rank under torchrun)
-  epochs: 30  # paper: 100
+  epochs: 15  # learn profile (24 rooms; paper: 100)
   frames_per_scene: 20  # paper: 20 random frames per scene (0 = all)
   heldout_fraction: 0.1  # paper: 90/10 scene split (here seeded, at least one scene)
   buffer_frames: 8  # frames whose tokens are shuffled together
