@@ -5,7 +5,9 @@ Times `rasterize` forward and forward+backward over a grid of Gaussian counts, v
 and channel counts (RGB, RGB + 256 features), and prints one table with the ratios.
 `torch-ckpt` is the torch backend with every compositing step checkpointed (what it does
 above `composite_torch.CHECKPOINT_ABOVE_BYTES`), beside `torch`, which checkpoints only
-above that budget: their ratio is what the budget saves on small images. On CPU
+above that budget: their ratio is what the budget saves on small images. `torch-16` is the
+torch backend at gsplat's 16 x 16 tiles instead of its own 8 x 8 (`rasterize.TILE_SIZES`):
+`torch-16/torch` is what the small tiles save. On CPU
 only the torch backend runs, and triton too where TRITON_INTERPRET=1 (interpreted, for
 testing the benchmark, not its speed); gsplat needs CUDA.
 
@@ -29,9 +31,9 @@ from splatcore.cameras import orbit
 # name: (views, width, height); 100 views at 32x32 is the paper's training step.
 LAYOUTS = {"100x32": (100, 32, 32), "10x32": (10, 32, 32), "1x32": (1, 32, 32),
            "1x256": (1, 256, 256), "1x512": (1, 512, 512)}  # fmt: skip
-BACKENDS = ("triton", "triton-tf32", "torch", "torch-ckpt", "gsplat")
+BACKENDS = ("triton", "triton-tf32", "torch", "torch-ckpt", "torch-16", "gsplat")
 RATIOS = (("torch", "triton"), ("gsplat", "triton"), ("gsplat", "triton-tf32"),
-          ("torch-ckpt", "torch"))
+          ("torch-ckpt", "torch"), ("torch-16", "torch"))
 
 
 def make_scene(n: int, layout: str, n_features: int, device: torch.device) -> dict:
@@ -64,15 +66,18 @@ def renderer(backend: str, scene: dict) -> Callable[[], torch.Tensor]:
         return lambda: rasterization(*args, values, *cams, packed=False)[0]
 
     name, precision = ("triton", "tf32") if backend == "triton-tf32" else (backend, "ieee")
-    budget = composite_torch.CHECKPOINT_ABOVE_BYTES
+    budget, tile_size = composite_torch.CHECKPOINT_ABOVE_BYTES, None
     if backend == "torch-ckpt":
         name, budget = "torch", 0
+    if backend == "torch-16":
+        name, tile_size = "torch", 16
 
     def render() -> torch.Tensor:
         default = composite_torch.CHECKPOINT_ABOVE_BYTES
         composite_torch.CHECKPOINT_ABOVE_BYTES = budget
         try:
-            out = splatcore.rasterize(**scene, backend=name, precision=precision)
+            out = splatcore.rasterize(**scene, backend=name, precision=precision,
+                                      tile_size=tile_size)
         finally:
             composite_torch.CHECKPOINT_ABOVE_BYTES = default
         return torch.cat([v for v in (out.rgb, out.features) if v is not None], -1)

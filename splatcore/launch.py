@@ -11,7 +11,7 @@ from .precision import check_precision
 
 BLOCK_K = 16  # Gaussians per chunk; tl.dot needs every dimension >= 16 on GPU
 BLOCK_D_CHOICES = (16, 32)  # channel blocks of the forward and value-gradient grids
-DEFAULT_TILE = 16  # rasterize's default tile_size, the one these launches are sized for
+DEFAULT_TILE = 16  # the triton backend's tile_size (rasterize.TILE_SIZES), which the launches fit
 
 
 @dataclass(frozen=True)

@@ -7,10 +7,18 @@ import torch
 from torch import Tensor
 
 from .binning import bin_tiles
+from .launch import DEFAULT_TILE
 from .precision import check_precision
 from .project import project
 
 BACKENDS = ("auto", "torch", "triton")
+# tile_size=None: the triton launches are sized for 16 x 16 tiles; the torch compositor
+# evaluates every (pixel, Gaussian) pair of a tile densely, so smaller tiles waste less on the
+# pixels outside a Gaussian's box: on CPU 8 x 8 ran 1.1-2.9x faster than 16 x 16 (a train-splat
+# step at 32 x 32: 1.4x); 4 x 4 was faster still on dense scenes but 1.35x slower than 16 x 16
+# on a sparse one with 259 channels, where each step's 128-Gaussian chunk is mostly padding.
+# benchmarks/rasterize.py, column torch-16/torch.
+TILE_SIZES = {"torch": 8, "triton": DEFAULT_TILE}
 
 
 @dataclass
@@ -25,11 +33,17 @@ class Rasterized:
     means2d: Tensor  # [C, N, 2] projected centres in pixels (differentiable)
 
 
-def _compositor(backend: str, device: torch.device) -> Callable:
+def resolve_backend(backend: str, device: torch.device) -> str:
     """The one place a backend is chosen: `auto` is triton on CUDA, torch elsewhere."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if backend == "triton" or (backend == "auto" and device.type == "cuda"):
+        return "triton"
+    return "torch"
+
+
+def _compositor(name: str) -> Callable:
+    if name == "triton":
         # Imported on first use: Triton reads TRITON_INTERPRET when the kernels are defined.
         from .composite_triton import composite
     else:
@@ -65,7 +79,7 @@ def rasterize(
     far: float = 1e10,
     background: Tensor | None = None,
     eps2d: float = 0.3,
-    tile_size: int = 16,
+    tile_size: int | None = None,
     backend: str = "auto",
     precision: str = "ieee",
 ) -> Rasterized:
@@ -76,6 +90,8 @@ def rasterize(
     (0, 1). `colors` [N, 3] and `features` [N, F] share the compositing weights; `background`
     ([D] or [C, D], D = colour channels then feature channels) is added times the final
     transmittance. Differentiable in means, quats, scales, opacities, colors and features.
+    `tile_size` None is the backend's own (`TILE_SIZES`); a Gaussian is evaluated at every
+    pixel of the tiles its 3-sigma box touches, so its faint fringe depends on the tiling.
     `precision` of the channel products: "ieee" (float32, exact) or "tf32" (tensor cores on
     GPU; the torch backend emulates it by rounding the products' operands to 10 mantissa bits).
     """
@@ -105,10 +121,11 @@ def rasterize(
             f"(colour then feature channels), got {tuple(background.shape)}"
         )
 
+    name = resolve_backend(backend, means.device)
     proj = project(means, quats, scales, viewmats, Ks, width, height, near, far, eps2d)
-    bins = bin_tiles(proj.means2d, proj.radii, proj.depths, width, height, tile_size)
-    composite = _compositor(backend, means.device)
-    image, depth, alpha = composite(proj, opacities, values, bins, precision)
+    bins = bin_tiles(proj.means2d, proj.radii, proj.depths, width, height,
+                     tile_size or TILE_SIZES[name])
+    image, depth, alpha = _compositor(name)(proj, opacities, values, bins, precision)
     if background is not None:
         image = image + (1 - alpha) * background.reshape(-1, 1, 1, n_channels)
 

@@ -65,8 +65,9 @@ def brute_force(scene: dict, background: np.ndarray) -> dict[str, np.ndarray]:
     return {"image": np.stack(images), "depth": np.stack(depths), "alpha": np.stack(alphas)}
 
 
+@pytest.mark.parametrize("tile_size", [None, 16])  # the torch default (8) and gsplat's
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_matches_brute_force(make_scene, seed):
+def test_matches_brute_force(make_scene, seed, tile_size):
     scene = make_scene(seed, look_away=seed == 0)
     if seed == 2:  # crowded and nearly opaque: pixels hit the transmittance stop
         scene["opacities"] = 0.9 + 0.099 * scene["opacities"]
@@ -74,7 +75,8 @@ def test_matches_brute_force(make_scene, seed):
     n_channels = 3 + scene["features"].shape[1]
     background = np.linspace(0.1, 0.9, n_channels)
     out = splatcore.rasterize(
-        **scene, background=torch.tensor(background, dtype=torch.float32), backend="torch"
+        **scene, background=torch.tensor(background, dtype=torch.float32), backend="torch",
+        tile_size=tile_size,
     )
     want = brute_force(scene, background)
     image = torch.cat([out.rgb, out.features], dim=-1).double().numpy()
