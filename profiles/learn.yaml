@@ -1,5 +1,5 @@
 # The learning profile (benchmarks/learning.py, docs/learning.md): the demo with 24 training
-# and 12 held-out rooms, 40 questions per room, 4 blocks, the pretrained tiny VLM
+# and 24 held-out rooms, 40 questions per room, 4 blocks, the pretrained tiny VLM
 # (`splattalk pretrain-tiny-vlm --params profiles/learn.yaml --out models/tiny-llava-ov-2d`).
 
 # What the run reads: the demo's synth writes these; a real profile names the user's folders.
@@ -15,7 +15,7 @@ synth:  # procedural rooms for the demo and CI, written to data/synth/{scenes,qa
   enabled: true  # false (real profiles): checks the three roots, writes only disabled.json
   seed: 0
   n_train_scenes: 24  # learn profile
-  n_val_scenes: 12  # learn profile
+  n_val_scenes: 24  # learn profile
   frames_per_scene: 40
   color_width: 320  # colour and depth at different resolutions, as in ScanNet
   color_height: 240
