@@ -123,8 +123,8 @@ def rasterize(
 
     name = resolve_backend(backend, means.device)
     proj = project(means, quats, scales, viewmats, Ks, width, height, near, far, eps2d)
-    bins = bin_tiles(proj.means2d, proj.radii, proj.depths, width, height,
-                     tile_size or TILE_SIZES[name])
+    tile_size = TILE_SIZES[name] if tile_size is None else tile_size
+    bins = bin_tiles(proj.means2d, proj.radii, proj.depths, width, height, tile_size)
     image, depth, alpha = _compositor(name)(proj, opacities, values, bins, precision)
     if background is not None:
         image = image + (1 - alpha) * background.reshape(-1, 1, 1, n_channels)

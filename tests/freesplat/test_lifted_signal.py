@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.artifacts.tokens import open_tokens, read_frames
+from pipeline.artifacts.tokens import frame_grid, open_tokens, read_frames
 from pipeline.artifacts.views import Views, read_views
 from pipeline.core.params import load_section
 from pipeline.freesplat.data import crop_codes
@@ -53,8 +53,9 @@ def rooms(tmp_path_factory) -> list[tuple[Views, torch.Tensor]]:
     extract_tokens.run(extraction, root / "views", root / "tokens", device="cpu")
     out = []
     for path in sorted((root / "views").glob("*.zarr")):
-        tokens = read_frames(open_tokens(root / "tokens" / path.name), slice(None))
-        grid = torch.from_numpy(tokens.astype(np.float32)).reshape(len(tokens), 27, 27, -1)
+        store = open_tokens(root / "tokens" / path.name)
+        tokens = torch.from_numpy(read_frames(store, slice(None)).astype(np.float32))
+        grid = tokens.reshape(len(tokens), *frame_grid(store), -1)
         out.append((read_views(path, vlm=False), grid))
     return out
 
