@@ -125,6 +125,8 @@ export_gaussians:  # the model takes the views store's context views (paper: 100
   preview_views: 3  # rows of reports/previews/<scene>.png, uniform over the frames
   preview_scale: 4  # each 32x32 panel upscaled to 128x128 (nearest neighbour)
   threads: 1  # torch intra-op threads (0 = torch default); paper/GPU: 0
+  fusion_rel_threshold: 0.3  # PTF at export fuses when |z - depth| < max(rel x depth, abs);
+  fusion_abs_threshold: 0.1  # null = the model's own (0.05, 0.1 m as released; docs/learning.md)
 
 sampler: entropy  # entropy (paper) | fps | random | density | frames; `dvc exp run -S sampler=fps`
 

@@ -30,7 +30,7 @@ from pipeline.artifacts.qa import read_dataset
 from pipeline.artifacts.scannet import read_split
 from pipeline.freesplat.data import open_scene
 from pipeline.freesplat.heldout import Baseline, scene_geometry
-from pipeline.freesplat.model import FreeSplat, load_model
+from pipeline.freesplat.model import FreeSplat, load_model, with_fusion_thresholds
 from pipeline.metrics.cleaning import clean_answer
 from pipeline.metrics.matching import refined_match
 from pipeline.vlm.pretrain import question_type
@@ -98,13 +98,17 @@ def majority_em(qa: Path, split: str) -> dict[str, float]:
 
 
 def geometry(views: Path, targets: Path, splat: Path, scenes: list[str],
-             train_scenes: list[str]) -> dict[str, dict[str, float]]:
+             train_scenes: list[str], export: dict) -> dict[str, dict[str, float]]:
     """Depth abs-rel and PSNR on the non-context views of held-out scenes, rendered from
-    their context views: the trained model, the same architecture untrained (its seed-0
+    their context views with export-gaussians' fusion thresholds (`export`: the profile's
+    section): the trained model, the same architecture untrained (its seed-0
     initialisation) and the constant baselines (`pipeline.freesplat.heldout`)."""
     trained = load_model(splat).eval()
     torch.manual_seed(0)
     untrained = FreeSplat(trained.cfg).eval()
+    for model in (trained, untrained):
+        with_fusion_thresholds(model, export.get("fusion_rel_threshold"),
+                               export.get("fusion_abs_threshold"))
     store = {s: open_scene(views / f"{s}.zarr", targets / f"{s}.zarr")
              for s in (*train_scenes, *scenes)}
     baseline = Baseline.of([store[s] for s in train_scenes])
@@ -212,7 +216,8 @@ def main() -> None:
             rows["blind: the same VLM, no visual tokens"] = answers_em(
                 answers / "scanqa.blind.jsonl")
         rows[name] = answers_em(answers / "scanqa.jsonl")
-    geo = geometry(w / "views", w / "targets", w / "splat", val_ids, train_ids)
+    geo = geometry(w / "views", w / "targets", w / "splat", val_ids, train_ids,
+                   profile["export_gaussians"])
     n_q = len(read_dataset("scanqa", w / "qa", "val", {}))
     text = (table(rows, n_q, len(val_ids)) + "\n" + geometry_table(geo)
             + f"\n{time.time() - t0:.0f} s (this run, reusing what `--work` already held)\n")

@@ -93,6 +93,8 @@ export_gaussians:
   preview_views: 3
   preview_scale: 4
   threads: 0
+  fusion_rel_threshold: null
+  fusion_abs_threshold: null
 
 sampler: entropy
 

@@ -44,6 +44,8 @@ class Limits:
     max_len: int | None = None
 
     def allows(self, value: Any) -> bool:
+        if value is None:  # the type decides whether None is allowed (`X | None`)
+            return True
         if isinstance(value, list | tuple | dict):
             n = len(value)
             if (self.min_len is not None and n < self.min_len) or (

@@ -5,6 +5,7 @@ encoder -> cost volume (1/4) -> depth network -> per-pixel triplets -> PTF -> Ga
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -60,6 +61,22 @@ SplatModel = FreeSplat | ReleasedFreeSplat
 def build_model(cfg: FreeSplatConfig) -> SplatModel:
     """The architecture `cfg.mode` names, randomly initialised (backbone as `cfg.pretrained`)."""
     return ReleasedFreeSplat(cfg) if cfg.mode == "released" else FreeSplat(cfg)
+
+
+def with_fusion_thresholds(model: SplatModel, rel: float | None, absolute: float | None
+                           ) -> SplatModel:
+    """`model`, in place, fusing views at other PTF thresholds (None keeps the trained one).
+
+    The thresholds are not learnt. A scene is exported from many more views than a training
+    step sees (16 vs 4 here, 100 in the paper), and where a model's depth is off by more than
+    the threshold, each view adds its own copy of a surface: floaters (docs/learning.md)."""
+    changes = {name: value for name, value in (("fusion_rel_threshold", rel),
+                                               ("fusion_abs_threshold", absolute))
+               if value is not None}
+    for module in model.modules() if changes else ():
+        if isinstance(getattr(module, "cfg", None), FreeSplatConfig):
+            module.cfg = dataclasses.replace(module.cfg, **changes)
+    return model
 
 
 def save_model(model: SplatModel, out: Path) -> None:

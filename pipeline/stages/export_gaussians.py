@@ -40,7 +40,13 @@ from pipeline.core.progress import StageTimer, track
 from pipeline.core.torch_setup import set_torch_threads
 from pipeline.freesplat import gaussian_head
 from pipeline.freesplat.data import context_indices
-from pipeline.freesplat.model import CONFIG, WEIGHTS, SplatModel, load_model
+from pipeline.freesplat.model import (
+    CONFIG,
+    WEIGHTS,
+    SplatModel,
+    load_model,
+    with_fusion_thresholds,
+)
 from pipeline.freesplat.previews import preview_image, write_preview
 from pipeline.freesplat.render import render, sh_basis
 
@@ -50,12 +56,14 @@ OUTPUT_SUFFIXES = (".parquet", ".ply", ".png")
 
 @dataclasses.dataclass
 class ExportGaussiansParams:
-    """The `export_gaussians` section of params.yaml (only the previews are tunable: the
-    model always takes a scene's context views, 100 uniform ones in the paper)."""
+    """The `export_gaussians` section of params.yaml: the previews, and PTF's thresholds at
+    export (the model always takes a scene's context views, 100 uniform ones in the paper)."""
 
     preview_views: int = param(3, ge=1)  # rows of the preview, uniform over the scene's frames
     preview_scale: int = param(4, ge=1)  # nearest-neighbour upscaling of each panel (32 -> 128)
     threads: int = param(0, ge=0)  # torch intra-op threads, 0 = torch's default; demo: 1
+    fusion_rel_threshold: float | None = param(None, ge=0)  # None: the model's (released: 0.05)
+    fusion_abs_threshold: float | None = param(None, ge=0)  # metres; None: the model's (0.1)
 
 
 def load_splat_model(folder: Path, device: torch.device) -> tuple[SplatModel, str]:
@@ -156,6 +164,9 @@ def run(
     set_torch_threads(params.threads)
     torch_device = device_for_rank(device)
     model, model_hash = load_splat_model(Path(splat_dir), torch_device)
+    fusion = {k: v for k, v in (("rel", params.fusion_rel_threshold),
+                                ("abs", params.fusion_abs_threshold)) if v is not None}
+    with_fusion_thresholds(model, params.fusion_rel_threshold, params.fusion_abs_threshold)
     timer = StageTimer(f"export-gaussians[{shard.rank}/{shard.world}]", "scenes")
     mine = stores[shard.rank :: shard.world]
     written, previews, done, total = [], 0, 0, 0
@@ -168,8 +179,9 @@ def run(
             views = read_views(path, vlm=False)
             check_views(path, views)
             views = views.context_views()
-            expected = fingerprint(
-                VERSION, model_hash, views.frame_ids, views.rgb, views.K, views.c2w
+            expected = fingerprint(  # the fusion overrides only when set: old exports stay done
+                VERSION, model_hash, views.frame_ids, views.rgb, views.K, views.c2w,
+                *([fusion] if fusion else []),
             )
             expected_preview = fingerprint(expected, dataclasses.asdict(params))
             target, ply = out / f"{scene}.parquet", out / f"{scene}.ply"

@@ -158,3 +158,25 @@ def test_bad_input_is_one_line(tmp_path, inputs):
     )
     assert result.exit_code == 2
     assert result.output.strip().count("\n") == 0 and "no trained splat model" in result.output
+
+
+def test_fusion_thresholds_at_export_fuse_more_or_nothing(tmp_path, exported, inputs):
+    """Thresholds of 0 fuse nothing (one Gaussian per context pixel, by PTF's strict test);
+    huge ones fuse every pixel that sees an earlier Gaussian; either reruns the export, whose
+    default (the model's own) files stay done."""
+    views = read_views(inputs[0] / f"{SCENES[0]}.zarr").context_views()
+    pixels = int(np.prod(views.rgb.shape[:3]))  # [V, H, W, 3]
+
+    def rows(rel: float | None, absolute: float | None, where: Path) -> tuple[int, int]:
+        """(Gaussians of the first scene, scenes exported) at these thresholds."""
+        shutil.copytree(exported, where, dirs_exist_ok=True)
+        params = ExportGaussiansParams(2, 3, fusion_rel_threshold=rel,
+                                       fusion_abs_threshold=absolute)
+        written = export(where, inputs, params=params)
+        return len(pd.read_parquet(where / "gaussians" / f"{SCENES[0]}.parquet")), len(written)
+
+    trained = len(pd.read_parquet(exported / "gaussians" / f"{SCENES[0]}.parquet"))
+    assert rows(None, None, tmp_path / "same") == (trained, 0)
+    assert rows(0.0, 0.0, tmp_path / "none") == (pixels, len(SCENES))
+    fused, rerun = rows(1e3, 1e3, tmp_path / "all")
+    assert rerun == len(SCENES) and fused <= trained < pixels

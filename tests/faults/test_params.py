@@ -220,6 +220,12 @@ DATASETS = "datasets must be a list of strings, each one of scanqa, sqa3d, msqa,
             "preview_scale must be an integer >= 1, not 0",
         ),
         (
+            ["export-gaussians", "--out", "g", "--previews", "pv"],
+            "export_gaussians",
+            "fusion_rel_threshold: -0.1",
+            "fusion_rel_threshold must be a number or null >= 0, not -0.1",
+        ),
+        (
             ["encode-targets", "--out", "targets"],
             "encode_targets",
             "batch_frames: 2.0",
