@@ -177,7 +177,7 @@ lora:  # the optional finetune stage; when disabled it writes data/lora/disabled
   seed: 0
 
 train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values beside each
-  steps: 1500  # learn profile
+  steps: 3000  # learn profile: the codes keep improving (docs/learning.md)
   context_views: 4  # paper: 100
   target_views: 2  # paper: 100
   view_sampler: released  # from the whole pool per step (as released) | fixed: context only
@@ -204,7 +204,7 @@ train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values besi
     near: 0.5
     far: 15.0
     color_from_pixels: true  # paper (released head): false; colours start grey
-  checkpoint_every: 100  # learn profile
+  checkpoint_every: 500  # learn profile
   keep_checkpoints: 2  # paper: 3
   eval_targets: 4
   threads: 1  # torch intra-op threads (0 = torch default); paper widths: 0

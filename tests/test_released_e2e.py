@@ -21,6 +21,7 @@ from test_pipeline_e2e import clone, sh, stages_ran  # noqa: F401 (clone is a fi
 
 from pipeline.artifacts.gaussians import read_metadata, read_parquet
 from pipeline.artifacts.views import read_views
+from pipeline.freesplat.model import with_fusion_thresholds
 from pipeline.freesplat.released_checkpoint import DROPPED, load_released_splat
 
 CODE_DIM, NUM_VIEWS = 16, 4
@@ -76,8 +77,11 @@ def test_dvc_repro_on_the_released_checkpoints_then_status_is_clean(clone: Path)
     assert not any(re.search(p, k) for p in DROPPED for k in splat)
     for key, value in kept.items():
         torch.testing.assert_close(splat[key], value, rtol=0, atol=0)
-    # The exported Gaussians are a direct forward of the released model on the context views.
+    # The exported Gaussians are a direct forward of the released model on the context views,
+    # fused at the export's thresholds (the demo's; the released model's own are 5% / 0.1 m).
     model = load_released_splat(clone / "released" / "splattalk.ckpt", **SHAPES)
+    export = values["export_gaussians"]
+    with_fusion_thresholds(model, export["fusion_rel_threshold"], export["fusion_abs_threshold"])
     scenes = sorted((clone / "data" / "views").glob("*.zarr"))
     assert len(scenes) == 2
     for store in scenes:
