@@ -1,6 +1,7 @@
 """Does the pipeline learn? Held-out EM@1 per ScanQA question type for blind, majority,
-the 2D `frames` baseline and SplatTalk zero-shot (entropy / fps / random / density, 1 vs all
-blocks), and the 3D model's depth abs-rel and PSNR on held-out views against baselines.
+the 2D `frames` baseline (also on its tokens through the autoencoder) and SplatTalk zero-shot
+(entropy / fps / random / density, 1 vs all blocks), and the 3D model's depth abs-rel and
+PSNR on held-out views against baselines.
 
 Runs the real stages (`python -m pipeline.cli ...`) on the learning profile into `--work`;
 each stage skips what is already done, so a second run reuses the cached stages. The tiny
@@ -28,6 +29,9 @@ import yaml
 
 from pipeline.artifacts.qa import read_dataset
 from pipeline.artifacts.scannet import read_split
+from pipeline.artifacts.tokens import create_tokens, open_tokens, read_frames
+from pipeline.autoencoder.model import load_autoencoder
+from pipeline.core.fingerprint import fingerprint, identity, is_done, stamp_store
 from pipeline.freesplat.data import open_scene
 from pipeline.freesplat.heldout import Baseline, scene_geometry
 from pipeline.freesplat.model import FreeSplat, load_model, with_fusion_thresholds
@@ -68,6 +72,25 @@ def variant(profile: dict, work: Path, name: str, sampler: str, n_blocks: int,
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(yaml.safe_dump(params, sort_keys=False))
     return path
+
+
+def autoencoded_tokens(tokens: Path, ae_dir: Path, scenes: list[str], out: Path) -> None:
+    """`out/<scene>.zarr`: the scenes' token stores with every token through the autoencoder,
+    decode(encode(t)). The 2D baseline on them shows what the C-d sphere keeps of what the LLM
+    reads, apart from the 3D model. A store already stamped for these inputs is kept."""
+    ae = load_autoencoder(ae_dir).eval()
+    for scene in scenes:
+        source, target = tokens / f"{scene}.zarr", out / f"{scene}.zarr"
+        stamp = fingerprint("autoencoded", identity(source), identity(ae_dir / "model.safetensors"))
+        if is_done(target, stamp):
+            continue
+        store = open_tokens(source)
+        x = torch.from_numpy(read_frames(store, slice(None)).astype(np.float32))
+        with torch.no_grad():
+            y = ae.decode(ae.encode(x.reshape(-1, x.shape[-1]))).reshape(x.shape)
+        array = create_tokens(target, *x.shape, store.frame_ids, dict(store.attrs), "zstd", 1)
+        array[...] = y.numpy().astype(np.float16)
+        stamp_store(target, stamp)
 
 
 def em_by_type(records: list[tuple[str, str, list[str]]]) -> dict[str, float]:
@@ -210,12 +233,23 @@ def main() -> None:
 
     with ThreadPoolExecutor(args.jobs) as pool:
         list(pool.map(lambda run: select_and_answer(run[0], run[1]), runs))
+    # the 2D baseline again, its tokens through the autoencoder: the sphere's loss, if any
+    autoencoded_tokens(w / "tokens", w / "ae", val_ids, w / "tokens_ae")
+    key = f"frames_{n_blocks}"
+    stage("answer", "--params", str(variant(profile, w, f"{key}_ae", "frames", n_blocks)),
+          "--qa", str(w / "qa"), "--selected", str(w / "selected" / key), "--gaussians",
+          str(w / "gaussians"), "--ae", str(w / "ae"), "--tokens", str(w / "tokens_ae"),
+          "--lora", str(w / "lora"), "--out", str(w / "answers" / f"{key}_ae"),
+          log=w / "logs" / f"answer_{key}_ae.log")
     for sampler, blocks, name in runs:
         answers = w / "answers" / f"{sampler}_{blocks}"
         if sampler == "frames":
             rows["blind: the same VLM, no visual tokens"] = answers_em(
                 answers / "scanqa.blind.jsonl")
         rows[name] = answers_em(answers / "scanqa.jsonl")
+        if sampler == "frames":
+            rows["2D baseline, its tokens through the autoencoder"] = answers_em(
+                w / "answers" / f"frames_{n_blocks}_ae" / "scanqa.jsonl")
     geo = geometry(w / "views", w / "targets", w / "splat", val_ids, train_ids,
                    profile["export_gaussians"])
     n_q = len(read_dataset("scanqa", w / "qa", "val", {}))
