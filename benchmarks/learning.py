@@ -30,6 +30,7 @@ import yaml
 from pipeline.artifacts.qa import read_dataset
 from pipeline.artifacts.scannet import read_split
 from pipeline.artifacts.tokens import create_tokens, open_tokens, read_frames
+from pipeline.autoencoder.model import WEIGHTS as AE_WEIGHTS
 from pipeline.autoencoder.model import load_autoencoder
 from pipeline.core.fingerprint import fingerprint, identity, is_done, stamp_store
 from pipeline.freesplat.data import open_scene
@@ -81,13 +82,13 @@ def autoencoded_tokens(tokens: Path, ae_dir: Path, scenes: list[str], out: Path)
     ae = load_autoencoder(ae_dir).eval()
     for scene in scenes:
         source, target = tokens / f"{scene}.zarr", out / f"{scene}.zarr"
-        stamp = fingerprint("autoencoded", identity(source), identity(ae_dir / "model.safetensors"))
+        stamp = fingerprint("autoencoded", identity(source), identity(ae_dir / AE_WEIGHTS))
         if is_done(target, stamp):
             continue
         store = open_tokens(source)
         x = torch.from_numpy(read_frames(store, slice(None)).astype(np.float32))
         with torch.no_grad():
-            y = ae.decode(ae.encode(x.reshape(-1, x.shape[-1]))).reshape(x.shape)
+            y = ae(x.reshape(-1, x.shape[-1]))[1].reshape(x.shape)  # (codes, reconstruction)
         array = create_tokens(target, *x.shape, store.frame_ids, dict(store.attrs), "zstd", 1)
         array[...] = y.numpy().astype(np.float16)
         stamp_store(target, stamp)
