@@ -129,6 +129,17 @@ def is_held(lock: Path) -> bool:
     return False
 
 
+def wait_stopped(pid: int, timeout: float = 5.0) -> None:
+    """Until the process is in state T (stopped), as /proc/<pid>/stat reports it."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        if stat.rsplit(")", 1)[1].split()[0] in ("T", "t"):
+            return
+        time.sleep(0.001)
+    raise AssertionError(f"process {pid} did not stop")
+
+
 def stop_while_writing(proc: subprocess.Popen, out: Path) -> Path:
     """Freeze `proc` (SIGSTOP) at a moment it holds the lock of one of its outputs and has
     begun its temporary path; that output's path. Checked again after the process stopped."""
@@ -136,6 +147,7 @@ def stop_while_writing(proc: subprocess.Popen, out: Path) -> Path:
     while time.monotonic() < deadline and proc.poll() is None:
         for lock in out.glob(".*.lock") if out.is_dir() else ():
             os.kill(proc.pid, signal.SIGSTOP)
+            wait_stopped(proc.pid)  # kill() returns before the process has stopped
             final = lock.with_name(lock.name[1:].removesuffix(".lock"))
             with contextlib.suppress(OSError):
                 temps = list(out.glob(f".{final.name}.tmp-{proc.pid}-*"))
