@@ -13,6 +13,7 @@ scales, SH DC colour).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
@@ -23,6 +24,7 @@ from plyfile import PlyData, PlyElement
 from pipeline.artifacts.tables import metadata_of, read_schema, read_verified, write_table
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import ply_comment
+from pipeline.core.integrity import DIGESTS_KEY
 
 SH_C0 = 0.28209479177387814  # the degree-0 real spherical harmonic, 1 / (2 sqrt(pi))
 
@@ -172,7 +174,8 @@ def write_ply(
     stamp: str | None = None,
 ) -> None:
     """The standard 3DGS PLY (binary little-endian float32) at `path` (the caller makes it
-    atomic), with `stamp` as a header comment (`core.fingerprint.read_stamp` reads it).
+    atomic), with `stamp` as a header comment (`core.fingerprint.read_stamp` reads it) and
+    the SHA-256 of its vertex data as another (`content_sha256`).
 
     Stored pre-activation as 3DGS does: f_dc = (rgb - 0.5) / SH_C0, opacity as a logit
     (clipped to 1e-6..1-1e-6 so that it stays finite), scale_* as logs (scales clipped to
@@ -200,6 +203,8 @@ def write_ply(
     ).astype("<f4")
     names = ply_properties(sh_rest.shape[1])
     vertices = np.rec.fromarrays(values.T, dtype=[(name, "<f4") for name in names])
+    digest = hashlib.sha256(vertices.tobytes()).hexdigest()  # the body, as written below
     comments = [ply_comment(stamp)] if stamp else []
+    comments.append(f"{DIGESTS_KEY} {digest}")  # what `integrity.ply_problem` checks
     element = PlyElement.describe(vertices, "vertex")
     PlyData([element], byte_order="<", comments=comments).write(str(path))

@@ -21,11 +21,15 @@ from torch import nn
 
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError, first_line
+from pipeline.core.ownership import SAFETENSORS, folder_of, json_with
 from pipeline.core.weights import load_weights, read_json_object
 
 WEIGHTS = "model.safetensors"
 CONFIG = "config.json"
 FORMAT = "splattalk-autoencoder"
+CONFIG_FILE = json_with("an autoencoder config", "format", "version", "config")
+# train-ae's folder: the model, its config, and the held-out scores train-ae writes beside them
+AE_FOLDER = folder_of("an autoencoder folder", [WEIGHTS, CONFIG, "metrics.json"], CONFIG)
 VERSION = 1
 
 
@@ -108,9 +112,9 @@ def save_autoencoder(model: Autoencoder, ae_dir: Path) -> None:
         "token_source": model.token_source,
     }
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    with atomic_path(ae_dir / WEIGHTS) as tmp:
+    with atomic_path(ae_dir / WEIGHTS, SAFETENSORS) as tmp:
         save_file(state, str(tmp))
-    with atomic_path(ae_dir / CONFIG) as tmp:
+    with atomic_path(ae_dir / CONFIG, CONFIG_FILE) as tmp:
         tmp.write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
 
 

@@ -22,6 +22,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from pipeline.core.errors import InputError
+from pipeline.core.ownership import STAMPED_FILE, OutputKind, keep_backup
 from pipeline.core.progress import console
 
 LOCK_WAIT_ENV = "SPLATTALK_LOCK_WAIT"  # seconds to wait for another run's lock (default 0)
@@ -134,14 +135,21 @@ def _named(err: OSError, tmp: Path, final: Path) -> OSError:
 
 
 @contextlib.contextmanager
-def atomic_path(final: Path | str) -> Iterator[Path]:
+def atomic_path(
+    final: Path | str, kind: OutputKind, backups: list[Path] | None = None
+) -> Iterator[Path]:
     """Yield a temporary path beside `final`: it replaces `final` on success, is removed on error.
 
     Works for files and directories alike: the caller creates whatever it needs at the
-    yielded path. The temporary name `.<name>.tmp-<pid>-<token>` says whose it is; older ones
-    are removed only under the output's lock, when their writer is gone.
+    yielded path. `final` must be new, empty, or an output of `kind` (`core.ownership`):
+    anything else is a one-line error before anything is written, and nothing is touched.
+    The temporary name `.<name>.tmp-<pid>-<token>` says whose it is; older ones are removed
+    only under the output's lock, when their writer is gone. The old output is renamed
+    aside before the new one takes its place, and removed only after; given a `backups`
+    list, it is kept instead as `<name>.bak<N>` (`ownership.keep_backup`), appended to it.
     """
     final = Path(final)
+    kind.check(final)
     final.parent.mkdir(parents=True, exist_ok=True)
     with output_lock(final):
         for stale in final.parent.glob(f".{final.name}.tmp-*"):  # left by a killed run
@@ -157,8 +165,15 @@ def atomic_path(final: Path | str) -> Iterator[Path]:
             raise
         if not tmp.exists():
             raise RuntimeError(f"{final}: the stage wrote nothing at its temporary path")
-        _remove(final)
+        kind.check(final)  # what the run found may have been replaced while it worked
+        old = tmp.with_name(tmp.name + ".old")
+        if os.path.lexists(final) and backups is not None:
+            backups.append(keep_backup(final))
+        elif os.path.lexists(final):
+            os.rename(final, old)
         os.replace(tmp, final)
+        if os.path.lexists(old):
+            _remove(old)
 
 
 @contextlib.contextmanager
@@ -188,12 +203,14 @@ def prune_stale(
     """The scenes (sorted) with finished outputs (`<scene><suffix>`) in `outs` but not in
     `keep`, and one line saying so. DVC `persist` outputs outlive the scenes they were made
     for; only with `prune` (`--prune`) are these removed, each under its lock: by default a
-    run deletes nothing it was not asked to."""
+    run deletes nothing it was not asked to. Only stamped outputs count: a user's file
+    with the same suffix is neither listed nor removed."""
     stale = [
         path
         for out in outs
         for path in sorted(Path(out).iterdir())
         if path.suffix in suffixes and not path.name.startswith(".") and path.stem not in keep
+        and STAMPED_FILE.recognises(path)  # a file of the user's is never pruned
     ]
     scenes = sorted({path.stem for path in stale})
     if prune:

@@ -14,10 +14,12 @@ Each artifact format carries the stamp where it has room for one:
 | `<scene>.png` preview | the PNG text chunk `fingerprint` |
 | any other file (answers) | a sidecar `.<stem>.fingerprint` beside it |
 
-`is_done` also asks that the output be complete (`pipeline.core.integrity`): a zarr store
-has every array of its manifest and every chunk; a Parquet file's columns match the row
-count and content hashes in its metadata. A damaged output is therefore not done, and a
-rerun rebuilds it.
+`is_done` also asks that the output's bytes be the ones its writer wrote
+(`pipeline.core.integrity`): a zarr store has its manifest, every array and chunk of it,
+and every chunk matches its CRC32C; a Parquet file's columns match the row count and
+content hashes in its metadata; a PLY's length and SHA-256 match its header; a PNG's chunk
+CRCs hold; a sidecar-stamped file has the line count and SHA-256 its sidecar records. A
+damaged output is therefore not done, and a rerun rebuilds it.
 
 `identity(path)` is what downstream fingerprints use for an input: its stamp when a stage
 made it, else a hash of its content.
@@ -78,8 +80,24 @@ def sidecar(path: Path | str) -> Path:
 
 
 def write_sidecar(path: Path | str, stamp: str) -> None:
-    """Stamp `path` (a finished file) through its sidecar."""
-    sidecar(path).write_text(stamp + "\n")
+    """Stamp `path` (a finished file) through its sidecar: the stamp, then the file's line
+    count and SHA-256 (`integrity.lines_digest`), which `is_done` checks."""
+    from pipeline.core.integrity import lines_digest
+
+    sidecar(path).write_text(f"{stamp}\n{lines_digest(path)}\n")
+
+
+def sidecar_problem(path: Path) -> str | None:
+    """What differs between a sidecar-stamped file and its sidecar's line count and digest."""
+    from pipeline.core.integrity import lines_digest
+
+    recorded = sidecar(path).read_text(errors="replace").splitlines()[1:2]
+    if not recorded:
+        return "its sidecar records no line count and content hash"
+    if recorded[0] != lines_digest(path):
+        found, expected = lines_digest(path).split()[0], recorded[0].split()[0]
+        return f"{found} lines, its sidecar records {expected}, or other bytes (damaged)"
+    return None
 
 
 def read_stamp(path: Path | str) -> str | None:
@@ -96,22 +114,29 @@ def read_stamp(path: Path | str) -> str | None:
     if path.suffix == ".ply":
         return _ply_stamp(path)
     stamp = sidecar(path)
-    return stamp.read_text().strip() if stamp.is_file() else None
+    if not stamp.is_file():
+        return None
+    lines = stamp.read_text(errors="replace").splitlines()
+    return (lines[0].strip() or None) if lines else None
 
 
 def is_done(path: Path | str, expected: str) -> bool:
-    """A finished output stamped with `expected` is already at `path`, and it is complete:
-    a zarr store has all its arrays and chunks, a Parquet file matches its content hashes."""
+    """A finished output stamped with `expected` is already at `path`, and its bytes are
+    the ones written (`damage`)."""
+    path = Path(path)
+    return read_stamp(path) == expected and damage(path) is None
+
+
+def damage(path: Path | str) -> str | None:
+    """What is damaged in the stamped output at `path` (module docstring), or None."""
     from pipeline.core import integrity
 
     path = Path(path)
-    if read_stamp(path) != expected:
-        return False
     if path.is_dir():
-        return integrity.zarr_problem(path) is None
-    if path.suffix == ".parquet":
-        return integrity.parquet_problem(path) is None
-    return True
+        return integrity.zarr_problem(path, verify=True)
+    checks = {".parquet": integrity.parquet_problem, ".ply": integrity.ply_problem,
+              ".png": integrity.png_problem}  # fmt: skip
+    return checks.get(path.suffix, sidecar_problem)(path)
 
 
 def stamp_store(path: Path | str, stamp: str) -> None:

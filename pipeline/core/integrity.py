@@ -2,16 +2,21 @@
 
 A zarr store is complete when every array its manifest lists (the group attribute
 `manifest`: name -> shape and chunk shape, written with the stamp) is there with that
-shape, and every chunk of every array is on disk. Presence only: the bytes of a chunk are
-verified when it is read (every chunk carries a CRC32C), not here, so that a rerun's
-"already done" check costs a directory walk, not a read of the whole store.
+shape, and every chunk of every array is on disk; opening an input checks that much (a
+directory walk). It is intact when, besides, every chunk's bytes match the CRC32C its
+writer appended: `is_done` asks for that (`verify`), so a rerun rebuilds a store with
+flipped bytes instead of calling it done. That reads every chunk file once, at disk speed.
 
 A Parquet table is whole when its row count and the SHA-256 of each column's values
-equal what its writer recorded in the file metadata (`rows`, `content_sha256`).
+equal what its writer recorded in the file metadata (`rows`, `content_sha256`). A PLY is
+whole when its length is what its header describes and its body's SHA-256 is the one in
+its header comment `content_sha256`; a PNG when every chunk's CRC holds and it decodes; a
+file stamped through a sidecar (answers) when its line count and SHA-256 are the sidecar's.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import warnings
@@ -47,9 +52,32 @@ def missing_chunk(path: Path, name: str, array: Any) -> str | None:
     return None
 
 
-def zarr_problem(path: Path | str, group: Any = None) -> str | None:
-    """What makes the zarr store at `path` incomplete (a missing array, shape or chunk), or
-    None when it is complete. `group` is the store already opened, if it is."""
+def _has_crc32c(array: Any) -> bool:
+    """Whether the last codec of `array` appends a CRC32C to each chunk (ours all do)."""
+    from zarr.codecs import Crc32cCodec
+
+    codecs = getattr(array.metadata, "codecs", ())
+    return bool(codecs) and isinstance(codecs[-1], Crc32cCodec)
+
+
+def bad_checksum(path: Path, name: str, array: Any) -> str | None:
+    """The key of the first chunk of `array` (member `name` of the store at `path`) whose
+    bytes do not match their trailing CRC32C, or None when all match."""
+    import google_crc32c
+
+    grid = [math.ceil(s / c) for s, c in zip(array.shape, array.chunks, strict=True)]
+    for coords in np.ndindex(*grid):
+        key = array.metadata.encode_chunk_key(coords)
+        data = (path / name / key).read_bytes()
+        if len(data) < 4 or google_crc32c.value(data[:-4]) != int.from_bytes(data[-4:], "little"):
+            return key
+    return None
+
+
+def zarr_problem(path: Path | str, group: Any = None, verify: bool = False) -> str | None:
+    """What makes the zarr store at `path` incomplete (a missing array, shape or chunk), or,
+    with `verify`, damaged (no manifest, a chunk whose bytes fail their CRC32C); None when
+    it is neither. `group` is the store already opened, if it is."""
     import zarr
 
     path = Path(path)
@@ -61,7 +89,10 @@ def zarr_problem(path: Path | str, group: Any = None) -> str | None:
         except (FileNotFoundError, zarr.errors.GroupNotFoundError, ValueError) as err:
             return f"not a readable zarr group ({err.__class__.__name__})"
     arrays = dict(group.arrays())
-    for name, spec in dict(group.attrs.get(MANIFEST_KEY) or {}).items():
+    manifest = group.attrs.get(MANIFEST_KEY)
+    if verify and not isinstance(manifest, dict):
+        return "it has no manifest of its arrays (never finished, or its attributes were edited)"
+    for name, spec in dict(manifest or {}).items():
         if name not in arrays:
             return f"array '{name}' is missing"
         array = arrays[name]
@@ -72,6 +103,10 @@ def zarr_problem(path: Path | str, group: Any = None) -> str | None:
         key = missing_chunk(path, name, array)
         if key is not None:
             return f"array '{name}' lacks chunk {key} (deleted or never written)"
+    for name, array in sorted(arrays.items()) if verify else ():
+        key = bad_checksum(path, name, array) if _has_crc32c(array) else None
+        if key is not None:
+            return f"array '{name}' chunk {key} fails its CRC32C checksum (damaged)"
     return None
 
 
@@ -124,3 +159,71 @@ def parquet_problem(path: Path | str) -> str | None:
         return f"not a readable Parquet file ({err.__class__.__name__})"
     metadata = {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items()}
     return table_problem(table, metadata, table.column_names)
+
+
+PLY_HEADER_MAX = 1 << 16
+PLY_SIZES = {b"float": 4, b"float32": 4, b"double": 8, b"uchar": 1, b"uint8": 1, b"int": 4,
+             b"int32": 4, b"uint": 4, b"uint32": 4, b"short": 2, b"ushort": 2}  # fmt: skip
+
+
+def ply_header(path: Path) -> tuple[list[bytes], int] | None:
+    """The header lines of the PLY at `path` (`end_header` excluded) and the body's offset,
+    or None when the file has no complete header in its first `PLY_HEADER_MAX` bytes."""
+    with path.open("rb") as stream:
+        head = stream.read(PLY_HEADER_MAX)
+    end = head.find(b"\nend_header\n")
+    if not head.startswith(b"ply\n") or end < 0:
+        return None
+    return head[:end].split(b"\n"), end + len(b"\nend_header\n")
+
+
+def ply_problem(path: Path | str) -> str | None:
+    """What makes our binary PLY at `path` damaged (a garbled header, a length that is not
+    the header's vertex count times its row size, a body whose SHA-256 differs from the
+    header's `content_sha256` comment), or None when it is whole."""
+    path = Path(path)
+    parsed = ply_header(path)
+    if parsed is None:
+        return "no complete PLY header (damaged)"
+    lines, offset = parsed
+    count, row, digest = None, 0, None
+    for line in lines:
+        words = line.split()
+        if words[:2] == [b"element", b"vertex"] and len(words) == 3 and words[2].isdigit():
+            count = int(words[2])
+        elif words[:1] == [b"property"] and len(words) == 3 and words[1] in PLY_SIZES:
+            row += PLY_SIZES[words[1]]
+        elif words[:2] == [b"comment", DIGESTS_KEY.encode()] and len(words) == 3:
+            digest = words[2].decode(errors="replace")
+    if count is None or digest is None:
+        return "its header lacks the vertex count or the content hash (not written by splattalk)"
+    size = path.stat().st_size - offset
+    if size != count * row:
+        return f"{size} bytes after the header, {count} vertices need {count * row} (damaged)"
+    with path.open("rb") as stream:
+        stream.seek(offset)
+        if hashlib.file_digest(stream, "sha256").hexdigest() != digest:
+            return "its vertex data does not match its content hash (damaged)"
+    return None
+
+
+def png_problem(path: Path | str) -> str | None:
+    """What makes the PNG at `path` damaged (a chunk failing its CRC, a truncated or
+    undecodable image), or None."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as image:
+            image.verify()
+        with Image.open(path) as image:
+            image.load()
+    except (OSError, SyntaxError, ValueError) as err:
+        return f"not a whole PNG image ({err.__class__.__name__}, damaged)"
+    return None
+
+
+def lines_digest(path: Path | str) -> str:
+    """`<line count> <SHA-256>` of a text file: what its sidecar records of it."""
+    data = Path(path).read_bytes()
+    lines = data.count(b"\n")
+    return f"{lines} {hashlib.sha256(data).hexdigest()}"

@@ -17,9 +17,13 @@ from safetensors.torch import save_file
 
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
+from pipeline.core.ownership import folder_of
 from pipeline.core.weights import load_weights, read_json_object
 
 STATE = "state.json"
+CHECKPOINT = folder_of(
+    "a training checkpoint", ["model.safetensors", "optimizer.safetensors", STATE], STATE
+)
 
 
 def _optimizer_tensors(optimizer: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
@@ -42,7 +46,7 @@ def save_checkpoint(
 ) -> Path:
     """Write the checkpoint of `step` (the number of steps done) and prune older ones."""
     final = root / f"step-{step:08d}"
-    with atomic_path(final) as tmp:
+    with atomic_path(final, CHECKPOINT) as tmp:
         tmp.mkdir()
         model_state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
         save_file(model_state, str(tmp / "model.safetensors"))

@@ -14,6 +14,7 @@ from safetensors.torch import save_file
 from torch import Tensor, nn
 
 from pipeline.core.errors import InputError, first_line
+from pipeline.core.ownership import folder_of
 from pipeline.core.weights import load_weights, read_json_object
 from pipeline.freesplat.config import FreeSplatConfig
 from pipeline.freesplat.cost_volume import CostVolume, select_sources
@@ -77,6 +78,9 @@ def with_fusion_thresholds(model: SplatModel, rel: float | None, absolute: float
         if isinstance(getattr(module, "cfg", None), FreeSplatConfig):
             module.cfg = dataclasses.replace(module.cfg, **changes)
     return model
+
+
+MODEL_FOLDER = folder_of("a 3D model folder", [WEIGHTS, CONFIG], CONFIG)
 
 
 def save_model(model: SplatModel, out: Path) -> None:

@@ -20,6 +20,7 @@ from typing import Any
 
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
+from pipeline.core.ownership import json_with
 from pipeline.core.params import param
 from pipeline.metrics import captions, llm_match
 from pipeline.metrics.cleaning import CLEANERS
@@ -153,9 +154,12 @@ def score(
     }
 
 
+SCORES_FILE = json_with("a scores file", "dataset", "n", "unanswered")
+
+
 def write_metrics(metrics: dict[str, Any], out: Path) -> None:
     """The metrics as indented JSON, written atomically."""
-    with atomic_path(out) as tmp:
+    with atomic_path(out, SCORES_FILE) as tmp:
         tmp.write_text(json.dumps(metrics, indent=2) + "\n")
 
 

@@ -26,9 +26,27 @@ from typing import Any
 from pipeline.artifacts.selected import SAMPLERS
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
+from pipeline.core.ownership import OutputKind, text_starting
 from pipeline.core.params import check, param
 from pipeline.core.progress import StageTimer, console
 from pipeline.metrics import tables
+
+CHART_SOFTWARE = "splattalk ablate"  # the chart's PNG text chunk: how a rerun knows it
+TABLES = text_starting("an ablations table", b"# Ablations\n")
+
+
+def _chart(path: Path) -> bool:
+    """A PNG image whose `Software` text chunk is ours."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as image:
+            return getattr(image, "text", {}).get("Software") == CHART_SOFTWARE
+    except (OSError, SyntaxError):
+        return False
+
+
+CHART = OutputKind("an ablations chart", _chart)
 
 PREFIX = "ablate-"
 METRICS_DIR = "reports/metrics"
@@ -214,8 +232,8 @@ def bar_chart(
     ax.set_title("SplatTalk ablations (this run)")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, format="png")
+    with atomic_path(out, CHART) as tmp:
+        fig.savefig(tmp, format="png", metadata={"Software": CHART_SOFTWARE})
     plt.close(fig)
 
 
@@ -239,7 +257,7 @@ def run(
         if failure:
             raise InputError(repo, failure)
         raise InputError(repo, "no ablate- experiments to report (run `splattalk ablate`)")
-    with atomic_path(markdown_out) as tmp:
+    with atomic_path(markdown_out, TABLES) as tmp:
         tmp.write_text(render(grid, results, sampler))
     bar_chart(grid, results, chart_out)
     missing = [v.name for v in grid if v.name not in results]

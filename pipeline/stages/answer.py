@@ -25,6 +25,7 @@ from pipeline.core.atomic import atomic_path, output_root
 from pipeline.core.distributed import Shard, barrier, process_group
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, is_done, read_stamp, write_sidecar
+from pipeline.core.ownership import STAMPED_FILE
 from pipeline.core.params import check
 from pipeline.core.progress import StageTimer, console, track
 from pipeline.vlm.answerer import Answerer, AnswerParams, load_answerer
@@ -82,7 +83,7 @@ def _merge(out: Path, dataset: str, questions: list[Question], world: int, expec
     if missing:
         raise RuntimeError(f"{dataset}: {len(missing)} questions have no answer after all ranks")
     final = out / f"{dataset}.jsonl"
-    with atomic_path(final) as tmp:
+    with atomic_path(final, STAMPED_FILE) as tmp:
         tmp.write_text("".join(by_id[json.dumps(q.question_id)] + "\n" for q in questions))
     write_sidecar(final, expected)
     for part in parts:

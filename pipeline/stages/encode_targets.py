@@ -29,6 +29,7 @@ from pipeline.core.atomic import atomic_path, output_root, prune_stale
 from pipeline.core.distributed import Shard, device_for_rank
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, identity, is_done, stamp_store
+from pipeline.core.ownership import STORE
 from pipeline.core.params import check, param
 from pipeline.core.progress import StageTimer, track
 
@@ -102,7 +103,7 @@ def run(
             )
             if is_done(target, expected):
                 continue
-            with atomic_path(target) as tmp:
+            with atomic_path(target, STORE) as tmp:
                 encode_store(model, store, tmp, params.batch_frames)
                 zarr.open_group(tmp, mode="r+").attrs.update(
                     {

@@ -22,9 +22,24 @@ from pipeline.artifacts.gaussians import read_metadata
 from pipeline.artifacts.qa import Benchmarks, answers_name
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
+from pipeline.core.ownership import OutputKind, distinct_outputs, text_starting
 from pipeline.core.params import check
 from pipeline.core.progress import StageTimer, console
 from pipeline.metrics import score, tables
+
+RESULTS_TABLES = text_starting("a results table", b"# Results\n")
+
+
+def _scores_folder(path: Path) -> bool:
+    """A folder of nothing but scores files (`<answers>.json`)."""
+    return path.is_dir() and all(
+        p.suffix == ".json" and score.SCORES_FILE.recognises(p)
+        for p in path.iterdir()
+        if not p.name.startswith(".")
+    )
+
+
+METRICS_FOLDER = OutputKind("a folder of scores files", _scores_folder)
 
 
 def visual_blocks(selected_dir: Path, scenes: set[str]) -> float:
@@ -66,6 +81,9 @@ def run(
 ) -> dict[str, dict[str, Any]]:
     """Score each of `benchmarks.datasets` (and, with `blind`, its `<dataset>.blind.jsonl`
     answers); write `metrics_out/<name>.json` and `tables_out`."""
+    distinct_outputs(metrics_out, tables_out)
+    METRICS_FOLDER.check(Path(metrics_out))  # before scoring: a path not ours fails at once
+    RESULTS_TABLES.check(Path(tables_out))
     check(params, "score params")
     timer = StageTimer("evaluate", "questions")
     judge = score.lazy_judge(params, device)
@@ -88,13 +106,13 @@ def run(
         )
         results[name] = metrics | {"visual_blocks": blocks}
         console.print(f"evaluate: {name}: {score.summary(metrics)}", highlight=False)
-    with atomic_path(metrics_out) as tmp:
+    with atomic_path(metrics_out, METRICS_FOLDER) as tmp:
         tmp.mkdir()
         for name, metrics in results.items():
             score.write_metrics(metrics, tmp / f"{name}.json")
     ours = {d: results[d] for d in benchmarks.datasets}
     no_tokens = {d: results[answers_name(d, True)] for d in benchmarks.datasets} if blind else {}
-    with atomic_path(tables_out) as tmp:
+    with atomic_path(tables_out, RESULTS_TABLES) as tmp:
         tmp.write_text(tables.render(ours, settings, benchmarks.split, blind=no_tokens))
     timer.summary(sum(m["n"] for m in results.values()), extra=f"-> {metrics_out}, {tables_out}")
     return results

@@ -35,6 +35,7 @@ from pipeline.core.atomic import atomic_path, output_root, prune_stale
 from pipeline.core.distributed import Shard, device_for_rank
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, is_done
+from pipeline.core.ownership import STAMPED_FILE, distinct_outputs
 from pipeline.core.params import check, param
 from pipeline.core.progress import StageTimer, track
 from pipeline.core.torch_setup import set_torch_threads
@@ -135,7 +136,9 @@ def write_together(writers: list[tuple[Path, Callable[[Path], None]]]) -> None:
     list order (last: the file whose stamp marks the set done); a failure in any write
     removes every temporary and is a one-line `InputError` naming the file (disk full...)."""
     with contextlib.ExitStack() as stack:
-        temps = [stack.enter_context(atomic_path(final)) for final, _ in reversed(writers)]
+        temps = [
+            stack.enter_context(atomic_path(final, STAMPED_FILE)) for final, _ in reversed(writers)
+        ]
         for (final, write), tmp in zip(writers, reversed(temps), strict=True):
             try:
                 write(tmp)
@@ -160,6 +163,7 @@ def run(
     check(params, "export_gaussians params")
     shard = shard or Shard.from_env()
     out, previews_dir = Path(out), Path(previews_dir)
+    distinct_outputs(out, previews_dir)
     stores = list(scene_paths(views_dir, ".zarr", "views store", only_scene).values())
     set_torch_threads(params.threads)
     torch_device = device_for_rank(device)

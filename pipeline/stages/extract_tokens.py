@@ -27,6 +27,7 @@ from pipeline.core.atomic import atomic_path, output_root, prune_stale
 from pipeline.core.distributed import Shard, device_for_rank
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import fingerprint, identity, is_done, stamp_store
+from pipeline.core.ownership import STORE
 from pipeline.core.params import check, param
 from pipeline.core.progress import StageTimer, track
 from pipeline.vlm.checkpoints import DTYPES, check_checkpoint, model_identity, resolve_dtype
@@ -165,7 +166,7 @@ def run(
                 "dtype": str(dtype).removeprefix("torch."),
                 "scene_id": str(views.attrs.get("scene_id", scene)),
             }
-            with atomic_path(target) as tmp:
+            with atomic_path(target, STORE) as tmp:
                 n, bad = extract_scene(model, views, tmp, attrs, params, views_path)
                 stamp_store(tmp, expected)
             frames += n

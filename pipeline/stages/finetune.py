@@ -21,12 +21,19 @@ from pipeline.core.atomic import atomic_path
 from pipeline.core.distributed import device_for_rank
 from pipeline.core.errors import InputError
 from pipeline.core.marker import write_disabled
+from pipeline.core.ownership import DISABLED, either, folder_of
 from pipeline.core.params import check
 from pipeline.core.progress import StageTimer, console, track
 from pipeline.core.torch_setup import seed_everything
 from pipeline.vlm.answerer import AnswerParams, load_answerer
 from pipeline.vlm.lora import LoraParams, add_lora, lr_lambda
 from pipeline.vlm.prompting import SceneInputs, pad_right, training_example, user_text
+
+ADAPTER_FOLDER = folder_of(
+    "a LoRA adapter folder",
+    ["adapter_config.json", "adapter_model.safetensors", "README.md"],
+    "adapter_config.json",
+)
 
 
 def examples(questions: list[Question]) -> list[Question]:
@@ -50,7 +57,7 @@ def run(
     check(params, "lora params")
     check(answer, "answer params")
     if not params.enabled:
-        write_disabled(out)
+        write_disabled(out, ADAPTER_FOLDER)
         console.print("finetune: lora.enabled is false, nothing to train", highlight=False)
         return Path(out)
     timer = StageTimer("finetune", "examples")
@@ -108,7 +115,7 @@ def run(
             steps += 1
             total += loss.item()
     model.eval()
-    with atomic_path(out) as tmp:
+    with atomic_path(out, either(ADAPTER_FOLDER, DISABLED)) as tmp:
         model.save_pretrained(tmp)
     timer.summary(
         len(train) * params.epochs,

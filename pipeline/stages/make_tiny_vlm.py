@@ -17,9 +17,10 @@ from pipeline.artifacts.user_data import check_model_dirs
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
 from pipeline.core.marker import write_disabled
+from pipeline.core.ownership import DISABLED, either
 from pipeline.core.params import DEFAULT_PARAMS, check
 from pipeline.core.progress import StageTimer, console
-from pipeline.vlm.checkpoints import save
+from pipeline.vlm.checkpoints import MODEL_FOLDER, save
 from pipeline.vlm.tiny import TinyVLMParams, build
 
 # JSON keys whose strings are question / answer text in ScanQA, SQA3D and MSQA files.
@@ -89,14 +90,14 @@ def run(
     check(params, "make_tiny_vlm params")
     if not params.enabled:
         models = check_model_dirs(params_file)
-        write_disabled(out)
+        write_disabled(out, MODEL_FOLDER)
         console.print(f"make-tiny-vlm: make_tiny_vlm.enabled is false, the run uses "
                       f"{', '.join(sorted(set(models)))}", highlight=False)
         return Path(out)
     timer = StageTimer("make-tiny-vlm", "parameters")
     texts = corpus_texts(Path(corpus))
     model, processor = build(params, texts)
-    with atomic_path(out) as tmp:
+    with atomic_path(out, either(MODEL_FOLDER, DISABLED)) as tmp:
         save(model, processor, tmp)
     n_params = sum(p.numel() for p in model.parameters())
     timer.summary(

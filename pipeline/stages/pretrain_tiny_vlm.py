@@ -23,6 +23,7 @@ import torch
 
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
+from pipeline.core.ownership import json_with
 from pipeline.core.params import check, param, seed_param
 from pipeline.core.progress import StageTimer, console, track
 from pipeline.core.torch_setup import seed_everything, set_torch_threads
@@ -31,9 +32,11 @@ from pipeline.synth.params import SynthParams
 from pipeline.synth.scene_graph import Scene, generate_scene
 from pipeline.synth.trajectory import intrinsics, sweep
 from pipeline.vlm import pretrain, tower
-from pipeline.vlm.checkpoints import save
+from pipeline.vlm.checkpoints import MODEL_FOLDER, save
 from pipeline.vlm.model import VLM, Normalisation
 from pipeline.vlm.tiny import TinyVLMParams, build
+
+PRETRAIN_METRICS = json_with("pretraining metrics", "heldout_em_full_grid")
 
 LAYOUT, CAMERAS = 0, 1  # random streams per scene, as `synth` keeps them
 LOG_EVERY = 100  # steps between loss lines
@@ -193,10 +196,10 @@ def run(params: PretrainTinyVLMParams, widths: TinyVLMParams, synth: SynthParams
                                              params.max_frames)
         for name, blind in (("frames", False), ("frames_blind", True)):
             report[f"heldout_em_{name}"] = pretrain.exact_match(vlm, held_set, several, blind)
-    with atomic_path(out) as tmp:
+    with atomic_path(out, MODEL_FOLDER) as tmp:
         save(model, processor, tmp)
     metrics.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(metrics) as tmp:
+    with atomic_path(metrics, PRETRAIN_METRICS) as tmp:
         tmp.write_text(json.dumps(report, indent=2) + "\n")
     full = report["heldout_em_full_grid"]
     timer.summary(total, extra=f"held-out EM {full['all']:.3f} (colour {full.get('colour', 0):.3f}"

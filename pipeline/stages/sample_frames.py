@@ -24,6 +24,7 @@ from pipeline.artifacts.user_data import SceneSelection, selected_scenes
 from pipeline.artifacts.views import Views, write_views
 from pipeline.core.atomic import atomic_path, output_root
 from pipeline.core.fingerprint import file_sha256, fingerprint, is_done, stamp_store
+from pipeline.core.ownership import STORE
 from pipeline.core.params import check, param, seed_param
 from pipeline.core.progress import StageTimer, console, track
 
@@ -195,7 +196,7 @@ def run(
                 skipped += 1
                 continue
             views = sample_scene(scene, params)
-            with atomic_path(store) as tmp:
+            with atomic_path(store, STORE) as tmp:
                 write_views(tmp, views, {"version": STORE_VERSION})
                 stamp_store(tmp, expected)
             written.append(store)

@@ -11,7 +11,14 @@ from typing import Any
 
 from pipeline.core.params import check
 from pipeline.core.progress import StageTimer
-from pipeline.metrics.score import ScoreParams, lazy_judge, score, summary, write_metrics
+from pipeline.metrics.score import (
+    SCORES_FILE,
+    ScoreParams,
+    lazy_judge,
+    score,
+    summary,
+    write_metrics,
+)
 
 
 def run(
@@ -25,6 +32,7 @@ def run(
 ) -> dict[str, Any]:
     """Score, write `out` (JSON) atomically and print the summary line; returns the metrics."""
     check(params, "score params")
+    SCORES_FILE.check(Path(out))  # before scoring: a path that is not ours fails at once
     timer = StageTimer("score", "questions")
     judge = lazy_judge(params, device) if dataset == "msqa" else None
     metrics = score(

@@ -32,6 +32,7 @@ from pipeline.core.atomic import atomic_path, output_root, prune_stale
 from pipeline.core.distributed import resolve_device
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, identity, is_done
+from pipeline.core.ownership import STAMPED_FILE
 from pipeline.core.params import check, param, seed_param
 from pipeline.core.progress import StageTimer, track
 from pipeline.selection import samplers
@@ -160,7 +161,7 @@ def run(
                 "scene_id": scene,
                 "fingerprint": expected,
             }
-            with atomic_path(target) as tmp:
+            with atomic_path(target, STAMPED_FILE) as tmp:
                 write_table(tmp, selection_table(*selection, metadata))
             written.append(target)
     skipped = len(inputs) - len(written)

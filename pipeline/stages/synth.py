@@ -16,6 +16,7 @@ from pipeline.artifacts.qa import dataset_paths
 from pipeline.artifacts.user_data import DataRoots, check_roots
 from pipeline.core.atomic import atomic_path
 from pipeline.core.marker import write_disabled
+from pipeline.core.ownership import DISABLED, FRESH, either, folder_of
 from pipeline.core.params import check
 from pipeline.core.progress import StageTimer, console, track
 from pipeline.synth import formats
@@ -25,6 +26,9 @@ from pipeline.synth.relations import situations
 from pipeline.synth.scannet_writer import Camera, write_scene
 from pipeline.synth.scene_graph import Scene, generate_scene
 from pipeline.synth.trajectory import intrinsics, sweep
+
+SCENES_FOLDER = folder_of("a folder of synthetic scenes", ["synth*_00"])
+SYNTH_FOLDER = folder_of("the demo's synthetic data", ["scenes", "qa", "splits"])
 
 SPLITS = ("train", "val")
 # Independent random streams per scene, so changing one concern leaves the others' draws alone.
@@ -41,7 +45,7 @@ def scene_rng(seed: int, index: int, stream: int) -> np.random.Generator:
 
 
 def _write_text(path: Path, text: str) -> None:
-    with atomic_path(path) as tmp:
+    with atomic_path(path, FRESH) as tmp:
         tmp.write_text(text)
 
 
@@ -92,7 +96,7 @@ def run(params: SynthParams, scenes_out: Path, qa_out: Path, splits_out: Path) -
         params.depth_height,
     )
     scenes: dict[str, list[tuple[int, Scene]]] = {split: [] for split in SPLITS}
-    with atomic_path(scenes_out) as tmp:
+    with atomic_path(scenes_out, SCENES_FOLDER) as tmp:
         tmp.mkdir()
         jobs = [(split, index) for split in SPLITS for index in indices[split]]
         for split, index in track(jobs, "synth: rendering scenes"):
@@ -128,11 +132,11 @@ def run_stage(params: SynthParams, roots: DataRoots, out: Path, params_file: Pat
     check(params, "synth params")
     if not params.enabled:
         check_roots(roots, params_file)
-        write_disabled(out)
+        write_disabled(out, SYNTH_FOLDER)
         console.print("synth: synth.enabled is false, the run reads "
                       f"{roots.scenes_root}, {roots.qa_root}, {roots.splits_root}", highlight=False)
         return Path(out)
-    with atomic_path(out) as tmp:
+    with atomic_path(out, either(SYNTH_FOLDER, DISABLED)) as tmp:
         tmp.mkdir()
         run(params, tmp / "scenes", tmp / "qa", tmp / "splits")
     return Path(out)

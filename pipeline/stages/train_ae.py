@@ -36,9 +36,12 @@ from pipeline.autoencoder.released import load_released_autoencoder
 from pipeline.core.atomic import atomic_path
 from pipeline.core.distributed import process_group, sum_over_ranks
 from pipeline.core.errors import InputError
+from pipeline.core.ownership import json_with
 from pipeline.core.params import check, param, seed_param
 from pipeline.core.progress import StageTimer, console, track
 from pipeline.core.torch_setup import seed_everything, set_torch_threads
+
+AE_METRICS = json_with("autoencoder metrics", "heldout_by")
 
 METRICS = "metrics.json"
 
@@ -215,7 +218,7 @@ def adopt_released(
                         live.log_metric(f"heldout/{name}", value)
                     live.next_step()
             save_autoencoder(model, out)
-            with atomic_path(out / METRICS) as tmp:
+            with atomic_path(out / METRICS, AE_METRICS) as tmp:
                 tmp.write_text(json.dumps(metrics, indent=2) + "\n")
     console.print(f"train-ae: adopted {path} (held-out cosine {scores['cosine']:.4f}), "
                   "nothing trained", highlight=False)  # fmt: skip
@@ -308,7 +311,7 @@ def run(
         if rank == 0:
             model.load_state_dict(state)
             save_autoencoder(model, Path(out))
-            with atomic_path(Path(out) / METRICS) as tmp:
+            with atomic_path(Path(out) / METRICS, AE_METRICS) as tmp:
                 tmp.write_text(json.dumps(metrics, indent=2) + "\n")
     seen = params.epochs * metrics["train_tokens_per_epoch"]
     timer.summary(

@@ -33,10 +33,12 @@ from torch.nn.parallel import DistributedDataParallel
 import splatcore
 from pipeline import freesplat
 from pipeline.artifacts.released import ImportCheckpointParams
+from pipeline.core import integrity
 from pipeline.core.atomic import atomic_path
 from pipeline.core.distributed import mean_over_ranks, process_group
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, identity
+from pipeline.core.ownership import distinct_outputs, json_with
 from pipeline.core.params import check, from_mapping, param, seed_param
 from pipeline.core.progress import StageTimer, console, track
 from pipeline.core.torch_setup import seed_everything, set_torch_threads
@@ -53,9 +55,11 @@ from pipeline.freesplat.data import (
     sample_batch,
 )
 from pipeline.freesplat.losses import BACKBONE_WEIGHTS, LossWeights, SplatLoss, abs_rel
-from pipeline.freesplat.model import SplatModel, build_model, save_model
+from pipeline.freesplat.model import MODEL_FOLDER, SplatModel, build_model, save_model
 from pipeline.freesplat.released_checkpoint import load_released_splat
 from pipeline.freesplat.render import render
+
+TRAIN_METRICS = json_with("3D training metrics", "world_size", "lpips_backbone")
 
 
 class NonFiniteLoss(RuntimeError):
@@ -102,6 +106,17 @@ def code_identity() -> list[tuple[str, str]]:
     roots = [Path(__file__), Path(freesplat.__file__).parent, Path(splatcore.__file__).parent]
     files = sorted(f for root in roots for f in ([root] if root.is_file() else root.glob("*.py")))
     return [(f.name, file_sha256(f)) for f in files]
+
+
+def check_intact(scenes: list[SceneStore]) -> None:
+    """A one-line error naming the first views or targets store whose chunk bytes fail their
+    checksums: the stamps a checkpoint's fingerprint records say what the stores were made
+    from, not that their bytes are still those, so a resume (which may read none of them
+    again) verifies them first."""
+    for path in (p for s in scenes for p in (s.views_path, s.targets_path)):
+        problem = integrity.zarr_problem(path, verify=True)
+        if problem is not None:
+            raise InputError(path, f"damaged: {problem}; rerun the stage that wrote it")
 
 
 def run_fingerprint(params: TrainSplatParams, scenes: list[SceneStore]) -> str:
@@ -234,10 +249,10 @@ def adopt_released(
                         live.log_metric(f"eval/{name}", value)
                     live.next_step()
             model.load_state_dict(state)
-            with atomic_path(out) as tmp:
+            with atomic_path(out, MODEL_FOLDER) as tmp:
                 save_model(model.eval(), tmp)
             if metrics_path is not None:
-                with atomic_path(Path(metrics_path)) as tmp:
+                with atomic_path(Path(metrics_path), TRAIN_METRICS) as tmp:
                     tmp.write_text(json.dumps(metrics, indent=2) + "\n")
     console.print(f"train-splat: adopted {path} (eval PSNR {final.get('psnr')}, cosine "
                   f"{final.get('cosine')}), nothing trained", highlight=False)  # fmt: skip
@@ -258,6 +273,7 @@ def run(
     """Train on every scene under `views_dir` that has targets, or adopt `released` (the
     checkpoint and its import params; `adopt_released`); returns the metrics."""
     check(params, "train_splat params")
+    distinct_outputs(out, checkpoints_dir, metrics_path, live_dir)
     set_torch_threads(params.threads)
     scenes = open_scenes(Path(views_dir), Path(targets_dir))
     if params.loss.depth > 0:
@@ -286,6 +302,8 @@ def run(
         )
         optimizer, scheduler = make_optimizer(model, params)
         found = latest_state(checkpoints_dir, run_id)
+        if found:
+            check_intact(scenes)
         start = load_checkpoint(*found, model, optimizer, scheduler) if found else 0
         if start:
             console.print(f"train-splat: resuming after step {start} from {found[0]}")
@@ -341,10 +359,10 @@ def run(
             "world_size": world,
         }
         if rank == 0:
-            with atomic_path(Path(out)) as tmp:
+            with atomic_path(Path(out), MODEL_FOLDER) as tmp:
                 save_model(model, tmp)
             if metrics_path is not None:
-                with atomic_path(Path(metrics_path)) as tmp:
+                with atomic_path(Path(metrics_path), TRAIN_METRICS) as tmp:
                     tmp.write_text(json.dumps(metrics, indent=2) + "\n")
     timer.summary(len(history), f"eval PSNR {final.get('psnr')}, cosine {final.get('cosine')}, "
                                 f"depth abs-rel {final.get('abs_rel')}")  # fmt: skip

@@ -9,6 +9,7 @@ import torch
 
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import tree_sha256
+from pipeline.core.ownership import folder_of
 from pipeline.core.weights import read_json_object
 
 MODEL_TYPE = "llava_onevision"
@@ -19,6 +20,12 @@ def quiet() -> None:
     from transformers.utils import logging
 
     logging.disable_progress_bar()
+
+
+# `save_pretrained`'s folder: configs, weights, tokenizer and chat template files.
+MODEL_FOLDER = folder_of(
+    "a saved VLM folder", ["*.json", "*.safetensors", "*.jinja", "*.txt", "*.model"], "config.json"
+)
 
 
 def save(model: Any, processor: Any, path: Path) -> None:

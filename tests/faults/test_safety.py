@@ -31,6 +31,7 @@ from pipeline.autoencoder.model import Autoencoder, AutoencoderConfig, save_auto
 from pipeline.cli import app
 from pipeline.core.atomic import LOCK_WAIT_ENV, atomic_path, output_lock
 from pipeline.core.errors import InputError
+from pipeline.core.ownership import FRESH
 from pipeline.metrics import captions
 from pipeline.metrics.score import MAX_PREDICTION_CHARS, score
 from pipeline.stages import ask
@@ -220,14 +221,15 @@ def test_a_killed_runs_temporary_is_removed_a_live_ones_kept(tmp_path: Path):
         live.write_text("being written")
         other = run_python(
             "from pipeline.core.atomic import atomic_path\n"
-            f"with atomic_path({str(final)!r}) as tmp:\n"
+            "from pipeline.core.ownership import FRESH\n"
+            f"with atomic_path({str(final)!r}, FRESH) as tmp:\n"
             "    tmp.write_text('x')\n"
         )
         assert other.returncode == 1
         assert f"{final}: another run is writing it (pid {os.getpid()})" in other.stderr
         assert dead.exists() and live.exists() and not final.exists()
     live.unlink()  # our "write" ends without a rename
-    with atomic_path(final) as tmp:  # the lock is free: what is left is stale
+    with atomic_path(final, FRESH) as tmp:  # the lock is free: what is left is stale
         tmp.write_text("done")
     assert sorted(p.name for p in final.parent.iterdir()) == ["a.txt"]
     assert final.read_text() == "done"
@@ -257,7 +259,7 @@ def test_zarr_chunk_writes_are_settled_before_the_temporary_is_removed(
 
     monkeypatch.setattr(_local, "_put", full_disk)
     final = tmp_path / "out" / "x.zarr"
-    with pytest.raises(OSError) as err, atomic_path(final) as tmp:
+    with pytest.raises(OSError) as err, atomic_path(final, FRESH) as tmp:
         group = zarr.open_group(tmp, mode="w", zarr_format=3)
         array = group.create_array("a", shape=(32, 4), chunks=(1, 4), dtype="f4")
         array[...] = np.ones((32, 4), "f4")
