@@ -1,3 +1,8 @@
+# Every output is `persist`: DVC would otherwise delete a stage's outputs before its command
+# runs, so a failed experiment (`dvc exp run -S sample_frames.count=abc`, refused by the
+# params check) would lose them. Each stage therefore makes its outputs exactly what they
+# should be itself: whole folders and files are replaced atomically, per-scene folders drop
+# the scenes no longer in their inputs (`--prune`).
 stages:
   synth:  # the demo's scenes, questions and splits; a real profile: disabled.json, roots checked
     cmd: splattalk synth --out data/synth
@@ -15,7 +20,8 @@ stages:
       - qa_root
       - splits_root
     outs:
-      - data/synth
+      - data/synth:
+          persist: true
 
   make-tiny-vlm:  # a random tiny VLM (the demo answers with models/tiny-llava-ov-2d); real: disabled.json
     cmd: splattalk make-tiny-vlm --corpus ${qa_root} --out data/models/tiny-llava-ov
@@ -36,12 +42,13 @@ stages:
       - answer.model
       - score.judge
     outs:
-      - data/models/tiny-llava-ov
+      - data/models/tiny-llava-ov:
+          persist: true
 
   sample-frames:
     cmd: >-
       splattalk sample-frames --scenes-root ${scenes_root} --splits-root ${splits_root}
-      --out data/views
+      --out data/views --prune
     deps:
       - ${scenes_root}
       - ${splits_root}
@@ -56,10 +63,13 @@ stages:
       - sample_frames
       - scenes
     outs:
-      - data/views
+      - data/views:
+          persist: true
 
   extract-tokens:
-    cmd: splattalk extract-tokens --views data/views --out data/tokens --model ${extract_tokens.model}
+    cmd: >-
+      splattalk extract-tokens --views data/views --out data/tokens --model ${extract_tokens.model}
+      --prune
     deps:
       - data/views
       - ${extract_tokens.model}
@@ -74,7 +84,8 @@ stages:
     params:
       - extract_tokens
     outs:
-      - data/tokens
+      - data/tokens:
+          persist: true
 
   train-ae:  # released.autoencoder_pth set: adopts that checkpoint, trains nothing
     cmd: >-
@@ -96,17 +107,22 @@ stages:
       - scenes.missing
       - released.autoencoder_pth
     outs:
-      - data/ae/model.safetensors
-      - data/ae/config.json
+      - data/ae/model.safetensors:
+          persist: true
+      - data/ae/config.json:
+          persist: true
     metrics:
       - data/ae/metrics.json:
           cache: false
+          persist: true
       - reports/train_ae/metrics.json:
           cache: false
+          persist: true
     plots:
       - reports/train_ae/plots/metrics:
           x: step
           cache: false
+          persist: true
 
   encode-targets:
     cmd: splattalk encode-targets --tokens data/tokens --ae data/ae --out data/targets --prune
@@ -148,10 +164,12 @@ stages:
       - released
       - import_checkpoint
     outs:
-      - data/splat
+      - data/splat:
+          persist: true
     metrics:
       - reports/train_splat/metrics.json:
           cache: false
+          persist: true
     plots:
       - reports/train_splat/live/plots/metrics:
           x: step
@@ -239,7 +257,8 @@ stages:
       - lora
       - answer
     outs:
-      - data/lora
+      - data/lora:
+          persist: true
 
   answer:
     cmd: >-
@@ -307,6 +326,8 @@ stages:
     metrics:
       - reports/metrics:
           cache: false
+          persist: true
     outs:
       - reports/tables.md:
           cache: false
+          persist: true

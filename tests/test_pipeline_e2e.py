@@ -134,18 +134,69 @@ def test_ablate_runs_queued_experiments_and_writes_the_tables(clone: Path):
     assert (clone / "reports" / "ablations.png").stat().st_size > 0
 
 
+# One bad value per stage's params (the stage DVC runs first for it), and what it says.
+BAD_VALUES = [
+    ("synth.n_train_scenes=abc", "n_train_scenes must be an integer"),
+    ("make_tiny_vlm.seed=-1", "seed must be an integer >= 0"),
+    ("sample_frames.count=abc", "count must be an integer"),
+    ("extract_tokens.batch_size=0", "batch_size must be an integer >= 1"),
+    ("train_ae.lr=abc", "lr must be a number"),
+    ("encode_targets.batch_frames=0", "batch_frames must be an integer >= 1"),
+    ("train_splat.steps=abc", "steps must be an integer"),
+    ("export_gaussians.preview_views=0", "preview_views must be an integer >= 1"),
+    ("sampler=nope", "sampler must be one of entropy, fps, random, density, frames"),
+    ("lora.r=0", "r must be an integer >= 1"),
+    ("answer.max_new_tokens=0", "max_new_tokens must be an integer >= 1"),
+    ("score.protocol=nope", "protocol must be one of"),
+]
+
+
+def outputs_digest(clone: Path) -> dict[str, str]:
+    """Every file of the DAG's outputs (data/, reports/, models/) -> its bytes' SHA-256."""
+    import hashlib
+
+    return {
+        str(p.relative_to(clone)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for top in ("data", "reports", "models")
+        for p in sorted((clone / top).rglob("*"))
+        if p.is_file()
+    }
+
+
 @pytest.mark.slow
-def test_a_bad_sampler_experiment_fails_without_losing_the_selection(clone: Path):
+@pytest.mark.parametrize(("setting", "message"), BAD_VALUES, ids=[s for s, _ in BAD_VALUES])
+def test_a_bad_experiment_fails_and_every_output_is_kept(clone: Path, setting: str, message: str):
+    """DVC deletes a stage's outputs before its command runs unless they are `persist`: a
+    value the params check refuses must leave every output byte-identical."""
     reproduce_once(clone)
-    selected = clone / "data" / "selected"
-    before = {p.name: p.read_bytes() for p in selected.glob("*.parquet")}
+    before = outputs_digest(clone)
     params = clone / "params.yaml"
     text = params.read_text()
     try:
-        failed = run(["dvc", "exp", "run", "-S", "sampler=nope"], clone)
+        failed = run(["dvc", "exp", "run", "-S", setting], clone)
     finally:
         params.write_text(text)  # DVC leaves the failed experiment's params in the workspace
     assert failed.returncode != 0
-    message = "sampler must be one of entropy, fps, random, density, frames"
-    assert message in failed.stdout + failed.stderr
-    assert before and {p.name: p.read_bytes() for p in selected.glob("*.parquet")} == before
+    assert message in failed.stdout + failed.stderr, failed.stdout + failed.stderr
+    assert outputs_digest(clone) == before
+
+
+@pytest.mark.slow
+def test_damaged_outputs_are_rebuilt_by_dvc_repro(clone: Path):
+    """A flipped byte in a targets chunk and in a PLY, and an answers file cut to 10 lines:
+    `dvc repro` reruns the three stages, which rebuild exactly what was damaged, so the
+    outputs equal the committed `dvc.lock` again and nothing downstream reruns."""
+    reproduce_once(clone)
+    before = outputs_digest(clone)
+    chunk = next(p for p in sorted((clone / "data" / "targets").rglob("c/*/*/*/*")) if p.is_file())
+    ply = sorted((clone / "data" / "gaussians").glob("*.ply"))[0]
+    answers = clone / "data" / "answers" / "scanqa.jsonl"
+    for path in (chunk, ply):
+        data = bytearray(path.read_bytes())
+        data[len(data) - 5] ^= 0xFF
+        path.write_bytes(bytes(data))
+    answers.write_text("".join(answers.read_text().splitlines(keepends=True)[:10]))
+    out = sh(["dvc", "repro"], clone)
+    assert stages_ran(out) == {"encode-targets", "export-gaussians", "answer"}, out
+    assert outputs_digest(clone) == before
+    assert sh(["git", "status", "--porcelain"], clone) == ""

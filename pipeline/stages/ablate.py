@@ -26,7 +26,7 @@ from typing import Any
 from pipeline.artifacts.selected import SAMPLERS
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
-from pipeline.core.ownership import OutputKind, text_starting
+from pipeline.core.ownership import OutputKind, distinct_outputs, text_starting
 from pipeline.core.params import check, param
 from pipeline.core.progress import StageTimer, console
 from pipeline.metrics import tables
@@ -246,6 +246,7 @@ def run(
     report_only: bool = False,
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """Queue and run the grid (unless `report_only`), then write the tables and the chart."""
+    distinct_outputs(markdown_out, chart_out)
     timer = StageTimer("ablate", "experiments")
     grid = variants(params)
     if not (Path(repo) / ".git").exists() or not (Path(repo) / "dvc.yaml").is_file():

@@ -23,7 +23,7 @@ import torch
 
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
-from pipeline.core.ownership import json_with
+from pipeline.core.ownership import distinct_outputs, json_with
 from pipeline.core.params import check, param, seed_param
 from pipeline.core.progress import StageTimer, console, track
 from pipeline.core.torch_setup import seed_everything, set_torch_threads
@@ -148,6 +148,7 @@ def run(params: PretrainTinyVLMParams, widths: TinyVLMParams, synth: SynthParams
         metrics: Path) -> dict:
     """Render, build, train, evaluate; write the model to `out` and metrics to `metrics`."""
     check(params, "pretrain_tiny_vlm params")
+    distinct_outputs(out, metrics)
     check(widths, "make_tiny_vlm params")
     if params.vision_layers_trained > widths.vision_layers:
         raise InputError("pretrain_tiny_vlm params", f"vision_layers_trained "

@@ -22,7 +22,7 @@ from pipeline.artifacts.scannet import SceneIndex, open_scene, read_color, read_
 from pipeline.artifacts.scene_files import scene_paths
 from pipeline.artifacts.user_data import SceneSelection, selected_scenes
 from pipeline.artifacts.views import Views, write_views
-from pipeline.core.atomic import atomic_path, output_root
+from pipeline.core.atomic import atomic_path, output_root, prune_stale
 from pipeline.core.fingerprint import file_sha256, fingerprint, is_done, stamp_store
 from pipeline.core.ownership import STORE
 from pipeline.core.params import check, param, seed_param
@@ -166,9 +166,11 @@ def run(
     only_scene: str | None = None,
     selection: SceneSelection | None = None,
     splits_root: Path | None = None,
+    prune: bool = False,
 ) -> list[Path]:
     """Write `<out>/<scene>.zarr` for every scene under `scenes_root`, or only `only_scene`,
-    or those the split files of `selection` in `splits_root` list."""
+    or those the split files of `selection` in `splits_root` list. Stores of scenes not
+    processed now are kept, and counted, unless `prune` (and never with `only_scene`)."""
     check(params, "sample_frames params")
     timer = StageTimer("sample-frames", "scenes")
     if only_scene is not None or selection is None:
@@ -183,6 +185,8 @@ def run(
     scenes = [open_scene(folder, min_frames=params.count) for folder in folders.values()]
     written, skipped, frames = [], 0, 0
     with output_root(out):
+        if only_scene is None:
+            prune_stale([out], {s.scene_id for s in scenes}, (".zarr",), "views stores", prune)
         for scene in track(scenes, "sampling frames"):
             if scene.dropped_nonfinite:
                 console.print(

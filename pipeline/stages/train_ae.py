@@ -36,7 +36,7 @@ from pipeline.autoencoder.released import load_released_autoencoder
 from pipeline.core.atomic import atomic_path
 from pipeline.core.distributed import process_group, sum_over_ranks
 from pipeline.core.errors import InputError
-from pipeline.core.ownership import json_with
+from pipeline.core.ownership import distinct_outputs, json_with
 from pipeline.core.params import check, param, seed_param
 from pipeline.core.progress import StageTimer, console, track
 from pipeline.core.torch_setup import seed_everything, set_torch_threads
@@ -243,6 +243,7 @@ def run(
     the metrics.
     """
     check(params, "train_ae params")
+    distinct_outputs(out, live_dir)
     set_torch_threads(params.threads)
     timer = StageTimer("train-ae", "tokens")
     scene_ids = read_split(split_file) if split_file is not None else None
