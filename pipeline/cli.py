@@ -7,8 +7,9 @@ output. Most commands read one section, named after the command; `select-tokens`
 `lora.enabled`, `finetune` reads `lora` and `answer`, and `evaluate` reads `score`,
 `answer`, `select_tokens.n_blocks` and `lora.enabled` (for its table row). Params and the
 overrides of them are checked on load (`pipeline.core.params`), `--device` before the command
-runs. Bad input (an `InputError`, or an OS error on a path such as an unwritable or full
-output folder) becomes a one-line message and exit status 2.
+runs; `profile` checks a whole profile against `params_classes`, every section's dataclass.
+Bad input (an `InputError`, or an OS error on a path such as an unwritable or full output
+folder) becomes a one-line message and exit status 2.
 """
 
 from __future__ import annotations
@@ -579,6 +580,59 @@ def ablate_command(
     ablate.run(params, sampler, repo, markdown, chart, report_only=report_only)
 
 
+def params_classes() -> tuple[dict[str, type], tuple[type, ...]]:
+    """(each section of a params file -> the params dataclass its commands read it with; the
+    dataclasses of the top-level keys): what a whole params file must pass. Here, since the
+    CLI imports every stage (a stage imports no other stage)."""
+    from pipeline.artifacts.released import ImportCheckpointParams, ReleasedParams
+    from pipeline.artifacts.selected import SamplerParam
+    from pipeline.artifacts.user_data import DataRoots, SceneSelection
+    from pipeline.metrics.score import ScoreParams
+    from pipeline.stages import (
+        ablate,
+        encode_targets,
+        export_gaussians,
+        extract_tokens,
+        pretrain_tiny_vlm,
+        sample_frames,
+        select_tokens,
+        train_ae,
+        train_splat,
+    )
+    from pipeline.synth.params import SynthParams
+    from pipeline.vlm.answerer import AnswerParams
+    from pipeline.vlm.lora import LoraParams
+    from pipeline.vlm.tiny import TinyVLMParams
+
+    sections = {
+        "scenes": SceneSelection,
+        "synth": SynthParams,
+        "sample_frames": sample_frames.SampleFramesParams,
+        "make_tiny_vlm": TinyVLMParams,
+        "pretrain_tiny_vlm": pretrain_tiny_vlm.PretrainTinyVLMParams,
+        "extract_tokens": extract_tokens.ExtractTokensParams,
+        "train_ae": train_ae.TrainAEParams,
+        "encode_targets": encode_targets.EncodeTargetsParams,
+        "score": ScoreParams,
+        "export_gaussians": export_gaussians.ExportGaussiansParams,
+        "select_tokens": select_tokens.SelectTokensParams,
+        "answer": AnswerParams,
+        "lora": LoraParams,
+        "train_splat": train_splat.TrainSplatParams,
+        "released": ReleasedParams,
+        "import_checkpoint": ImportCheckpointParams,
+        "ablate": ablate.AblateParams,
+    }
+    return sections, (DataRoots, SamplerParam)
+
+
+def check_params_file(path: Path) -> None:
+    """Check every section and top-level key of params file `path` (`params_classes`)."""
+    from pipeline.core.params import check_complete
+
+    check_complete(path, *params_classes())
+
+
 @stage_command("profile")
 def profile_command(
     name: Annotated[str, typer.Argument(help="a profile of profiles/: demo, paper, paper-0.5b")],
@@ -587,13 +641,15 @@ def profile_command(
         Path, typer.Option("--params", help="the params file written")
     ] = DEFAULT_PARAMS,
     force: Annotated[
-        bool, typer.Option(help="replace a params file holding edits that are in no profile")
+        bool,
+        typer.Option(help="replace a params file holding edits in no profile (kept as .bak<N>)"),
     ] = False,
 ) -> None:
-    """Make params.yaml the profile NAME (profiles/NAME.yaml), then `dvc repro` runs it."""
+    """Make params.yaml the profile NAME (profiles/NAME.yaml), checked whole, then `dvc repro`
+    runs it; --force keeps the file replaced as params.yaml.bak<N>."""
     from pipeline.stages import profile
 
-    typer.echo(profile.run(name, profiles, params_file, force))
+    typer.echo(profile.run(name, check_params_file, profiles, params_file, force))
 
 
 @stage_command("ask")

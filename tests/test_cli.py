@@ -28,7 +28,7 @@ def test_every_stage_has_help(stage: str):
 def test_summary_line_and_seed_override(tmp_path: Path):
     make_scene(tmp_path / "scenes" / "scene0001_00", n_frames=12)
     params = tmp_path / "params.yaml"
-    params.write_text("sample_frames:\n  count: 3\n  vlm_size: 16\n  seed: 0\n")
+    params.write_text("sample_frames:\n  count: 3\n  vlm_size: 16\n  seed: 0\nscenes: {}\n")
     picks = {}
     for seed in (0, 1, 2):
         out = tmp_path / f"views{seed}"
@@ -57,5 +57,6 @@ def test_unknown_parameter_is_a_one_line_error(tmp_path: Path):
     result = runner.invoke(app, ["sample-frames", "--params", str(params)])
     assert result.exit_code == 2
     assert result.stderr.strip() == (
-        f"splattalk sample-frames: error: {params} [sample_frames]: unknown parameter(s) cuont"
+        f"splattalk sample-frames: error: {params} [sample_frames]: unknown parameter(s) cuont "
+        "(line 2; did you mean count?)"
     )

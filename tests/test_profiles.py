@@ -12,7 +12,7 @@ from profile_sections import load_sections
 from typer.testing import CliRunner
 
 from pipeline.artifacts.user_data import MODEL_KEYS, ROOTS
-from pipeline.cli import app
+from pipeline.cli import app, check_params_file
 
 ROOT = Path(__file__).resolve().parents[1]
 PROFILES = ROOT / "profiles"
@@ -25,6 +25,7 @@ def test_params_yaml_is_the_demo_profile_byte_for_byte():
 
 @pytest.mark.parametrize("name", ["demo", "learn", "paper", "paper-0.5b"])
 def test_every_profile_is_a_complete_valid_params_file(name: str):
+    check_params_file(PROFILES / f"{name}.yaml")  # what `splattalk profile` checks
     loaded = load_sections(PROFILES / f"{name}.yaml")
     roots = loaded["DataRoots"]
     if name in ("demo", "learn"):  # synthetic rooms
@@ -101,9 +102,75 @@ def test_local_edits_are_kept_unless_forced_and_then_backed_up(tmp_path: Path):
     assert "has edits that are in no profile" in refused.output and "--force" in refused.output
     assert (repo / "params.yaml").read_text() == edited
     forced = _profile(repo, "paper", "--force")
-    assert forced.exit_code == 0 and "params.yaml.bak" in forced.output
-    assert (repo / "params.yaml.bak").read_text() == edited
+    assert forced.exit_code == 0 and "params.yaml.bak1" in forced.output
+    assert (repo / "params.yaml.bak1").read_text() == edited
     assert (repo / "params.yaml").read_bytes() == (repo / "profiles" / "paper.yaml").read_bytes()
+
+
+def test_forcing_twice_keeps_both_edits_in_numbered_backups(tmp_path: Path):
+    """A backup is never overwritten: the second goes to the next number."""
+    repo = _checkout(tmp_path)
+    params = repo / "params.yaml"
+    first = params.read_text().replace("count: 16", "count: 8")
+    params.write_text(first)
+    one = _profile(repo, "paper", "--force")
+    assert one.output == (
+        f"profile: {params} is now {repo}/profiles/paper.yaml; its edits kept in {params}.bak1\n"
+    )
+    second = params.read_text().replace("count: 100", "count: 50")
+    params.write_text(second)
+    two = _profile(repo, "demo", "--force")
+    assert two.output == (
+        f"profile: {params} is now {repo}/profiles/demo.yaml; its edits kept in {params}.bak2\n"
+    )
+    assert (repo / "params.yaml.bak1").read_text() == first
+    assert (repo / "params.yaml.bak2").read_text() == second
+    assert params.read_bytes() == (repo / "profiles" / "demo.yaml").read_bytes()
+
+
+def _dvc_layout(params: Path, **changes: object) -> None:
+    """Rewrite params file `params` as `dvc exp run -S section.key=value` leaves it: the values
+    dumped again (no comments, another quoting and layout), with `changes` ('section.key')."""
+    values = yaml.safe_load(params.read_text())
+    for key, value in changes.items():
+        section, name = key.split(".")
+        values[section][name] = value
+    params.write_text(yaml.safe_dump(values, sort_keys=False))
+
+
+def test_a_profile_in_dvcs_layout_is_restored_without_force(tmp_path: Path):
+    repo = _checkout(tmp_path)
+    params = repo / "params.yaml"
+    _dvc_layout(params)
+    assert params.read_bytes() != (repo / "profiles" / "demo.yaml").read_bytes()
+    restored = _profile(repo, "demo")
+    assert restored.exit_code == 0, restored.output
+    assert restored.output == (
+        f"profile: {params} is now {repo}/profiles/demo.yaml (the same values: its layout and "
+        "comments restored)\n"
+    )
+    assert params.read_bytes() == (repo / "profiles" / "demo.yaml").read_bytes()
+    _dvc_layout(params)
+    switched = _profile(repo, "paper")  # no value is lost: no --force, no backup
+    assert switched.exit_code == 0 and f"(was {repo}/profiles/demo.yaml)" in switched.output
+    assert sorted(p.name for p in repo.iterdir()) == ["params.yaml", "profiles"]
+
+
+def test_a_changed_value_in_dvcs_layout_still_needs_force(tmp_path: Path):
+    repo = _checkout(tmp_path)
+    params = repo / "params.yaml"
+    _dvc_layout(params, **{"sample_frames.count": 8})
+    edited = params.read_bytes()
+    refused = _profile(repo, "demo")
+    assert refused.exit_code == 2 and "Traceback" not in refused.output
+    assert refused.stderr.splitlines() == [
+        f"splattalk profile: error: {params}: has edits that are in no profile (save them as "
+        f"{repo}/profiles/<name>.yaml, or pass --force to replace it, keeping a backup)"
+    ]
+    assert params.read_bytes() == edited
+    assert sorted(p.name for p in repo.iterdir()) == ["params.yaml", "profiles"]
+    forced = _profile(repo, "demo", "--force")
+    assert forced.exit_code == 0 and (repo / "params.yaml.bak1").read_bytes() == edited
 
 
 def test_an_unknown_profile_lists_the_known_ones(tmp_path: Path):

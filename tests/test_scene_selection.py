@@ -57,7 +57,7 @@ def test_sample_frames_skips_and_counts_absent_scenes(user: Path):
     assert sorted(p.name for p in (user / "views").iterdir()) == [
         "scene0000_00.zarr", "scene0011_00.zarr",
     ]  # fmt: skip
-    params.write_text("sample_frames:\n  count: 2\n  vlm_size: 16\n")
+    params.write_text("sample_frames:\n  count: 2\n  vlm_size: 16\nscenes: {}\n")
     failed = runner.invoke(app, [*args, "--out", str(user / "views2")])
     assert failed.exit_code == 2 and "scene0011_01: scene listed in" in failed.output
     assert not (user / "views2").exists()

@@ -1,4 +1,15 @@
-"""Reading one stage's section of `params.yaml` into that stage's params dataclass, checked.
+"""Reading a params file (`params.yaml`) and one stage's section of it into that stage's params
+dataclass, checked.
+
+The file fails closed. It must be UTF-8 (a leading BOM is dropped) and a YAML mapping whose
+top-level names are all in `TOP_LEVEL` (the stage sections, `SECTIONS`, and the top-level keys,
+`TOP_LEVEL_KEYS`); a duplicate key at any level, an anchor, an alias or a merge key (`<<`), a
+syntax error and an unknown name are each one `InputError` giving the line (and column) and the
+key. A section a command reads must be present and a mapping: `section: {}` (an explicit empty
+mapping) means its defaults, while a missing section, or one that is null, a list, a number or
+a string, is an error. Keys missing inside a section, or at the top level (the roots,
+`sampler`), take their defaults. Only when there is no params file at all at the default path
+(`params.yaml`) does a command run on the defaults (`params_file_given`).
 
 Every field is checked by its annotation, strictly (an `int` is an int: not a bool, not a
 float, not "3"; a `float` also takes an int; `X | None`, `list[X]`, `tuple[X, ...]`,
@@ -6,18 +17,21 @@ float, not "3"; a `float` also takes an int; `X | None`, `list[X]`, `tuple[X, ..
 `param(...)` (a range, choices, a length). A dataclass may add checks that relate several of
 its fields in a `relations()` method of (ok, problem) pairs. A bad value is one `InputError`,
 `<where>: <key> must be <what>, not <value>`, where `where` names the file actually read and
-its section (or the CLI option that gave the value).
+its section (or the CLI option that gave the value); values are shown cut short (`shown`),
+never serialised whole.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import functools
 import json
 import operator
+import reprlib
 import types
 import typing
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -29,6 +43,18 @@ P = TypeVar("P")
 
 DEFAULT_PARAMS = Path("params.yaml")
 SHOWN_CHARS = 60  # a longer value is cut in the message, which stays one line
+# The stage sections of a params file (every one a command reads, as in params.yaml and
+# profiles/*.yaml) and its top-level scalar keys (`DataRoots`, `SamplerParam`); a test checks
+# them against what pipeline/cli.py reads.
+SECTIONS = frozenset({
+    "scenes", "synth", "sample_frames", "make_tiny_vlm", "pretrain_tiny_vlm", "extract_tokens",
+    "train_ae", "encode_targets", "score", "export_gaussians", "select_tokens", "answer",
+    "lora", "train_splat", "released", "import_checkpoint", "ablate",
+})  # fmt: skip
+TOP_LEVEL_KEYS = frozenset({"scenes_root", "qa_root", "splits_root", "sampler"})
+TOP_LEVEL = SECTIONS | TOP_LEVEL_KEYS
+SUGGEST_CUTOFF = 0.75  # how alike an unknown key and a known one are to suggest it (difflib)
+MAX_DEPTH = 32  # YAML nesting a params file may have (its own is 4 deep); deeper is refused
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,12 +135,26 @@ def seed_param(default: int = 0) -> Any:
 
 
 def shown(value: Any) -> str:
-    """`value` as it would be written in JSON (so "16" and 16 differ), cut to one short line."""
+    """`value` as it would be written in JSON (so "16" and 16 differ), cut to one short line.
+
+    Encoded piece by piece and stopped once past the limit, so a huge value (a list of a
+    million items, a structure of shared references) costs no more than its first few items.
+    """
+    text = ""
     try:
-        text = json.dumps(value, ensure_ascii=False)
+        for piece in json.JSONEncoder(ensure_ascii=False).iterencode(value):
+            text += piece
+            if len(text) > SHOWN_CHARS:
+                break
     except (TypeError, ValueError):
-        text = repr(value)
+        text = reprlib.repr(value)
     return text if len(text) <= SHOWN_CHARS else text[: SHOWN_CHARS - 3] + "..."
+
+
+def key_name(key: Any) -> str:
+    """A mapping key as a message names it: bare when a plain name, else as `shown` writes it
+    (so a key holding a newline cannot break the one line)."""
+    return key if isinstance(key, str) and key.isidentifier() else shown(key)
 
 
 def _is_params(kind: Any) -> bool:
@@ -207,44 +247,215 @@ def check(params: Any, where: str, prefix: str = "") -> None:
 
 def params_file_given(path: Path) -> bool:
     """Whether to read `path`: it exists, or it names a file other than the default (a
-    `--params` typo is then read_yaml's 'not found' error, not a silent run on defaults)."""
+    `--params` typo is then read_params' 'not found' error, not a silent run on defaults)."""
     return path.exists() or path != DEFAULT_PARAMS
 
 
-def read_yaml(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise InputError(path, "params file not found")
+class RefusedYAML(yaml.MarkedYAMLError):
+    """Valid YAML that a params file may not hold (a duplicate key, an anchor, an alias)."""
+
+
+class ParamsLoader(yaml.SafeLoader):
+    """The safe loader, refusing anchors, aliases and merge keys (so nothing is expanded: no
+    "billion laughs"), nesting deeper than `MAX_DEPTH`, and duplicate keys at any level."""
+
+    depth = 0  # of the node being composed
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        """The next node, unless it is an alias or has an anchor, or is nested too deep."""
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
+            refused = "anchors and aliases (&, *) are not allowed in a params file"
+            raise RefusedYAML(problem=refused, problem_mark=event.start_mark)
+        if self.depth >= MAX_DEPTH:
+            refused = f"nested deeper than {MAX_DEPTH} levels"
+            raise RefusedYAML(problem=refused, problem_mark=event.start_mark)
+        self.depth += 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self.depth -= 1
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        """The mapping of `node`, unless a key is a merge key (<<) or comes twice."""
+        first: dict[Any, int] = {}  # key -> the line it is first on
+        for key_node, _ in node.value:
+            mark = key_node.start_mark
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                refused = "merge keys (<<) are not allowed in a params file"
+                raise RefusedYAML(problem=refused, problem_mark=mark)
+            key = self.construct_object(key_node, deep=True)
+            try:
+                seen = key in first
+            except TypeError:  # unhashable: the safe loader says so
+                continue
+            if seen:
+                problem = f"duplicate key {key_name(key)} (first at line {first[key]})"
+                raise RefusedYAML(problem=problem, problem_mark=mark)
+            first[key] = mark.line + 1
+        return super().construct_mapping(node, deep)
+
+
+def _at(mark: yaml.Mark) -> str:
+    """Where `mark` is, 1-based, as the messages say it."""
+    return f"line {mark.line + 1}, column {mark.column + 1}"
+
+
+def _compose(text: str, where: Path) -> tuple[yaml.Node | None, Any]:
+    """The YAML document of `text` read with `ParamsLoader`: (its node tree, its value); a
+    YAML error is one line giving its line and column."""
     try:
-        data = yaml.safe_load(path.read_text())
+        loader = ParamsLoader(text)  # the reader checks every character here
+        try:
+            node = loader.get_single_node()
+            return node, None if node is None else loader.construct_document(node)
+        finally:
+            loader.dispose()
+    except yaml.MarkedYAMLError as err:
+        mark = err.problem_mark or err.context_mark
+        at = "" if mark is None else f"{_at(mark)}: "
+        said = "" if isinstance(err, RefusedYAML) else "not valid YAML: "
+        raise InputError(where, f"{at}{said}{err.problem or err.context}") from err
+    except yaml.reader.ReaderError as err:  # a control character, at `position` in `text`
+        line = text.count("\n", 0, err.position) + 1
+        problem = f"line {line}: not valid YAML: {err.reason} (character #x{err.character:04x})"
+        raise InputError(where, problem) from err
     except yaml.YAMLError as err:
-        raise InputError(path, f"not valid YAML ({err.__class__.__name__})") from err
+        raise InputError(where, f"not valid YAML ({err.__class__.__name__})") from err
+
+
+def _key_lines(node: yaml.Node | None, prefix: str = "") -> dict[str, int]:
+    """The 1-based line of every mapping key under `node`, by its dotted name."""
+    lines: dict[str, int] = {}
+    if isinstance(node, yaml.MappingNode):
+        for key, value in node.value:
+            if isinstance(key, yaml.ScalarNode):
+                lines[prefix + key.value] = key.start_mark.line + 1
+                lines.update(_key_lines(value, f"{prefix}{key.value}."))
+    return lines
+
+
+def _unknown(keys: Iterable[Any], known: list[str], lines: Mapping[str, int], prefix: str) -> str:
+    """Unknown `keys` named for a message (after `prefix`), each with its line and the known
+    name closest to it: 'select_token (line 40; did you mean select_tokens?)'."""
+    named = []
+    for key in sorted(keys, key=str):
+        dotted = prefix + str(key)
+        notes = [f"line {lines[dotted]}"] if dotted in lines else []
+        close = difflib.get_close_matches(str(key), known, 1, SUGGEST_CUTOFF)
+        notes += [f"did you mean {prefix}{close[0]}?"] if close else []
+        named.append(prefix + key_name(key) + (f" ({'; '.join(notes)})" if notes else ""))
+    return ", ".join(named)
+
+
+@dataclasses.dataclass(frozen=True)
+class ParamsFile:
+    """A params file as read: its top-level mapping and the line of each key by its dotted
+    name (`train_splat.model.near`), for the messages."""
+
+    path: Path
+    data: dict[str, Any]
+    lines: dict[str, int]
+
+    def within(self, section: str) -> dict[str, int]:
+        """The lines of the keys in `section`, by their names inside it (`model.near`)."""
+        inside = f"{section}."
+        return {k[len(inside) :]: n for k, n in self.lines.items() if k.startswith(inside)}
+
+
+def parse_params(raw: bytes, path: Path) -> ParamsFile:
+    """The bytes `raw` of params file `path`, read and checked as the module docstring says:
+    UTF-8, YAML without duplicates or aliases, a mapping of known top-level names."""
+    try:
+        text = raw.decode("utf-8-sig")  # drops a BOM
+    except UnicodeDecodeError as err:
+        line = raw.count(b"\n", 0, err.start) + 1
+        problem = f"line {line}: not UTF-8 text (byte 0x{raw[err.start]:02x})"
+        raise InputError(path, problem) from err
+    node, data = _compose(text, path)
     if not isinstance(data, dict):
         raise InputError(path, "expected a mapping of stage sections at the top level")
-    return data
+    lines = _key_lines(node)
+    if unknown := set(data) - TOP_LEVEL:
+        names = _unknown(unknown, sorted(TOP_LEVEL), lines, "")
+        raise InputError(path, f"unknown section(s) or top-level key(s) {names}")
+    return ParamsFile(path, data, lines)
 
 
-def from_mapping(cls: type[P], values: Any, where: str, prefix: str = "") -> P:
-    """Build params dataclass `cls` from `values`, checked; unknown keys are an error, missing
-    keys use defaults. `prefix` names a nested section inside `where` ('model.')."""
+def read_params(path: Path) -> ParamsFile:
+    """Params file `path`, read and checked (`parse_params`); not there is an error."""
+    if path.is_dir():
+        raise InputError(path, "a folder, not a params file")
+    if not path.is_file():
+        raise InputError(path, "params file not found")
+    return parse_params(path.read_bytes(), path)
+
+
+def read_yaml(path: Path) -> dict[str, Any]:
+    """The top-level mapping of params file `path`, read and checked (`read_params`)."""
+    return read_params(path).data
+
+
+def from_mapping(
+    cls: type[P],
+    values: Any,
+    where: str,
+    prefix: str = "",
+    lines: Mapping[str, int] | None = None,
+) -> P:
+    """Build params dataclass `cls` from `values`, checked; unknown keys are an error (named
+    with their line in `lines`, by dotted name), missing keys use defaults. `prefix` names a
+    nested section inside `where` ('model.')."""
     if not isinstance(values, dict):
         what = prefix[:-1] or "the content"
         raise InputError(where, f"{what} must be a mapping, not {shown(values)}")
     specs = field_specs(cls)
-    unknown = sorted(set(values) - set(specs), key=str)
-    if unknown:
-        names = ", ".join(prefix + str(k) for k in unknown)
+    if unknown := set(values) - set(specs):
+        names = _unknown(unknown, list(specs), lines or {}, prefix)
         raise InputError(where, f"unknown parameter(s) {names}")
     built = {}
     for name, value in values.items():
         kind, limits = specs[name]
         if _is_params(kind):
-            built[name] = from_mapping(kind, value, where, f"{prefix}{name}.")
+            built[name] = from_mapping(kind, value, where, f"{prefix}{name}.", lines)
         else:
             check_value(kind, limits, value, prefix + name, where)
             built[name] = value
     params = cls(**built)
     check(params, where, prefix)
     return params
+
+
+def section_of(params: ParamsFile, cls: type[P], section: str) -> P:
+    """Section `section` of a params file as a checked `cls`; it must be there and a mapping
+    (`{}` for the defaults)."""
+    if section not in params.data:
+        raise InputError(
+            params.path, f"section '{section}' is missing (`{section}: {{}}` gives its defaults)"
+        )
+    values = params.data[section]
+    if not isinstance(values, dict):
+        line = f" (line {params.lines[section]})" if section in params.lines else ""
+        problem = f"section '{section}'{line} must be a mapping, not {shown(values)}"
+        raise InputError(params.path, problem)
+    return from_mapping(cls, values, f"{params.path} [{section}]", lines=params.within(section))
+
+
+def top_level_of(params: ParamsFile, cls: type[P]) -> P:
+    """The top-level keys of a params file that are fields of `cls`, as a checked `cls` (a
+    key it lacks takes its default)."""
+    values = {name: params.data[name] for name in field_specs(cls) if name in params.data}
+    return from_mapping(cls, values, str(params.path), lines=params.lines)
+
+
+def check_complete(path: Path, sections: Mapping[str, type], top_level: Iterable[type]) -> None:
+    """Check all of params file `path`: each of `sections` (name -> params dataclass) through
+    its dataclass, and the top-level keys through the `top_level` dataclasses."""
+    params = read_params(path)
+    for section, cls in sections.items():
+        section_of(params, cls, section)
+    for cls in top_level:
+        top_level_of(params, cls)
 
 
 def override_value(kind: Any, text: Any) -> Any:
@@ -282,25 +493,23 @@ def load_section(
     path: Path = DEFAULT_PARAMS,
     overrides: dict[str, Any] | None = None,
 ) -> P:
-    """The `section` of the params file as a checked `cls`, then the CLI's `overrides`; a
-    missing section, or a missing default `params.yaml`, gives the defaults."""
+    """The `section` of the params file as a checked `cls` (`section_of`), then the CLI's
+    `overrides`; the defaults only when there is no params file at the default path."""
     where = f"{path} [{section}]"
-    values: Any = {}
     if params_file_given(path):
-        values = read_yaml(path).get(section) or {}
-        if not isinstance(values, dict):
-            raise InputError(path, f"section '{section}' must be a mapping")
-    return with_overrides(from_mapping(cls, values, where), overrides or {}, where)
+        params = section_of(read_params(path), cls, section)
+    else:
+        params = from_mapping(cls, {}, where)
+    return with_overrides(params, overrides or {}, where)
 
 
 def load_top_level(
     cls: type[P], path: Path = DEFAULT_PARAMS, overrides: dict[str, Any] | None = None
 ) -> P:
-    """The top-level keys of the params file that are fields of `cls` (the other top-level
-    keys are sections), checked, then the CLI's `overrides`."""
-    values: dict[str, Any] = {}
+    """The top-level keys of the params file that are fields of `cls` (`top_level_of`),
+    then the CLI's `overrides`."""
     if params_file_given(path):
-        data = read_yaml(path)
-        values = {name: data[name] for name in field_specs(cls) if name in data}
-    params = from_mapping(cls, values, str(path))
+        params = top_level_of(read_params(path), cls)
+    else:
+        params = from_mapping(cls, {}, str(path))
     return with_overrides(params, overrides or {}, str(path))

@@ -30,6 +30,7 @@ from pipeline.artifacts.views import read_views
 from pipeline.autoencoder.model import Autoencoder, AutoencoderConfig, save_autoencoder
 from pipeline.cli import app
 from pipeline.core.errors import InputError
+from pipeline.core.params import SECTIONS
 from pipeline.freesplat.data import open_scene
 from pipeline.freesplat.model import FreeSplat, save_model
 from pipeline.stages import encode_targets, export_gaussians, extract_tokens, sample_frames
@@ -82,7 +83,7 @@ def chain(tmp_path_factory: pytest.TempPathFactory) -> Path:
     )
     (root / "params.yaml").write_text(
         "sample_frames:\n  count: 3\n  vlm_size: 384\n"
-        "extract_tokens:\n  batch_size: 2\n"
+        "extract_tokens:\n  batch_size: 2\nencode_targets: {}\n"
     )
     return root
 
@@ -218,10 +219,10 @@ def export(root: Path, out: Path) -> list[Path]:
 
 
 def defaults_file(folder: Path) -> Path:
-    """A params file with no sections, so every stage runs on its defaults; beside `folder`,
-    not in it (the tests compare the folder's files before and after)."""
+    """A params file with every section empty (`{}`), so every stage runs on its defaults;
+    beside `folder`, not in it (the tests compare the folder's files before and after)."""
     path = folder.parent / f"{folder.name}-defaults.yaml"
-    path.write_text("{}\n")
+    path.write_text("".join(f"{section}: {{}}\n" for section in sorted(SECTIONS)))
     return path
 
 

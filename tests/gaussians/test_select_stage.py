@@ -124,7 +124,7 @@ def test_cli_reads_the_top_level_sampler(inputs: Path):
     )
     assert result.exit_code == 0, result.output
     assert read_metadata(inputs / "selected/s0.parquet")["sampler"] == "density"
-    params.write_text("sampler: kmeans\n")
+    params.write_text("sampler: kmeans\nselect_tokens:\n  n_blocks: 1\n")
     result = CliRunner().invoke(app, ["select-tokens", *args, "--params", str(params)])
     assert result.exit_code == 2
     assert "sampler must be one of" in result.output and result.output.count("\n") == 1
