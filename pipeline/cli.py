@@ -123,6 +123,7 @@ def sample_frames_command(
         Path | None,
         typer.Option(help="ScanNet's split files: process the scenes params [scenes] selects"),
     ] = None,
+    prune: PruneOption = False,
     params_file: ParamsOption = DEFAULT_PARAMS,
     seed: SeedOption = None,
 ) -> None:
@@ -135,9 +136,8 @@ def sample_frames_command(
         sample_frames.SampleFramesParams, "sample_frames", params_file, {"seed": seed}
     )
     selection = load_section(SceneSelection, "scenes", params_file)
-    sample_frames.run(
-        params, scenes_root, out, only_scene=scene, selection=selection, splits_root=splits_root
-    )
+    sample_frames.run(params, scenes_root, out, only_scene=scene, selection=selection,
+                      splits_root=splits_root, prune=prune)  # fmt: skip
 
 
 @stage_command("make-tiny-vlm")
@@ -320,6 +320,9 @@ def import_checkpoint_command(
     num_views: Annotated[
         int | None, typer.Option(help="cost-volume window, itself included (released: 16)")
     ] = None,
+    force: Annotated[
+        bool, typer.Option(help="replace models already in the output folders (kept as .bak<N>)")
+    ] = False,
     params_file: ParamsOption = DEFAULT_PARAMS,
 ) -> None:
     """Convert the released checkpoints to our model folders (not a DAG stage; docs/released.md)."""
@@ -330,7 +333,10 @@ def import_checkpoint_command(
     params = load_section(
         import_checkpoint.ImportCheckpointParams, "import_checkpoint", params_file, overrides
     )
-    import_checkpoint.run(params, splattalk, autoencoder, out_splat, out_ae)
+    from pipeline.core.progress import console
+
+    for backup in import_checkpoint.run(params, splattalk, autoencoder, out_splat, out_ae, force):
+        console.print(f"import-checkpoint: the model replaced is kept in {backup}", highlight=False)
 
 
 @stage_command("score")
