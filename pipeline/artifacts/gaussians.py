@@ -121,7 +121,7 @@ def write_parquet(
 
 def read_metadata(path: Path | str) -> dict[str, str]:
     """The key-value file metadata of a Parquet file (Arrow's own schema entry left out)."""
-    return metadata_of(read_schema(Path(path), "Parquet file"))
+    return metadata_of(read_schema(Path(path), "Parquet file"), Path(path))
 
 
 def read_parquet(path: Path | str, fields: Iterable[str] | None = None) -> dict[str, np.ndarray]:
@@ -147,7 +147,10 @@ def _column_array(path: Path, table: pa.Table, name: str) -> np.ndarray:
             raise InputError(path, f"column code is {code.type}, not fixed_size_list<float32>")
         if code.null_count:
             raise InputError(path, f"column code has {code.null_count} null rows")
-        return code.flatten().to_numpy().reshape(len(code), code.type.list_size)
+        width, claimed = code.type.list_size, metadata_of(table.schema, path).get("code_dim")
+        if claimed != str(width):  # the decoder is chosen by code_dim: it would not fit
+            raise InputError(path, f"column code is {width} wide, its code_dim metadata {claimed}")
+        return code.flatten().to_numpy().reshape(len(code), width)
     for column, column_name in zip(columns, COLUMNS[name], strict=True):
         if column.type != pa.float32() or column.null_count:
             raise InputError(path, f"column {column_name} must be float32 without nulls")

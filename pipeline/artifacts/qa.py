@@ -11,13 +11,13 @@ from the same records. A malformed record, or a question id given twice, is a on
 from __future__ import annotations
 
 import dataclasses
-import json
 import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from pipeline.core.errors import InputError
+from pipeline.core.text import read_json
 
 # `<chair-22-IMG>` -> "chair": MSQA's object placeholders (label, instance id).
 PLACEHOLDER = re.compile(r"<([^<>]+?)-(\d+)-IMG>")
@@ -59,14 +59,12 @@ def label_text(text: str) -> str:
 
 
 def load_json(path: Path) -> Any:
-    """A benchmark JSON file; a missing or malformed file is a one-line error naming it."""
+    """A benchmark JSON file; a missing, undecodable or malformed file is a one-line error
+    naming it."""
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "file not found")
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as err:
-        raise InputError(path, f"not valid JSON ({err.msg}, line {err.lineno})") from err
+    return read_json(path)
 
 
 def _field(record: Any, key: str, kind: type | tuple[type, ...], where: str) -> Any:

@@ -20,8 +20,10 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 from pipeline.core.errors import InputError
+from pipeline.core.text import read_text
 
 ROTATION_TOLERANCE = 1e-3  # |R^T R - I| and |det R - 1|: ScanNet poses are written with %f
+DEPTH_MODES = ("I;16", "I;16B", "I")  # Pillow's modes of a 16-bit greyscale PNG
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,8 +63,8 @@ def _frame_files(folder: Path, suffix: str) -> dict[int, Path]:
 
 def _read_numbers(path: Path) -> np.ndarray:
     try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as err:
+        text = read_text(path)
+    except OSError as err:
         raise InputError(path, f"unreadable ({err.__class__.__name__})") from err
     try:
         return np.array([float(tok) for tok in text.split()], dtype=np.float64)
@@ -202,7 +204,7 @@ def read_depth(scene: SceneIndex, frame_id: int) -> np.ndarray:
     """The depth frame in metres, float32 [H, W]; 0 where the sensor had no reading."""
     path = scene.depth_path(frame_id)
     img = _decode(path)
-    if img.mode not in ("I;16", "I;16B", "I", "L"):
+    if img.mode not in DEPTH_MODES:  # an 8-bit one read as millimetres would be <= 0.255 m
         raise InputError(path, f"depth must be a 16-bit single-channel PNG, found mode {img.mode}")
     if img.size != scene.depth_size:
         raise InputError(path, f"size {img.size} differs from the scene's {scene.depth_size}")
@@ -213,7 +215,7 @@ def read_split(path: Path) -> list[str]:
     """Scene ids from a ScanNet split file: one per line; blank lines and `#` comments skipped."""
     if not path.is_file():
         raise InputError(path, "split file not found")
-    lines = (line.split("#", 1)[0].strip() for line in path.read_text().splitlines())
+    lines = (line.split("#", 1)[0].strip() for line in read_text(path).splitlines())
     scenes = [line for line in lines if line]
     if not scenes:
         raise InputError(path, "split file lists no scenes")

@@ -50,24 +50,46 @@ class Selected:
 
 
 def read_selected(path: Path) -> Selected:
-    """The selected rows of one scene, checked: N = n_blocks x 729 ids, sorted by `rank`, the
-    columns matching their content hashes."""
+    """The selected rows of one scene, checked: N = n_blocks x 729 distinct ids, sorted by
+    `rank`, the columns matching their content hashes."""
     if not path.is_file():
         raise InputError(path, "no selected tokens for this scene (run select-tokens first)")
     table = read_verified(path, ["gaussian_id", "rank"], "selected-tokens file")
-    meta = metadata_of(table.schema)
-    if "sampler" not in meta or "n_blocks" not in meta:
-        raise InputError(path, "selected-tokens metadata lacks 'sampler' or 'n_blocks'")
+    meta = metadata_of(table.schema, path)
+    if "sampler" not in meta:
+        raise InputError(path, "selected-tokens metadata lacks 'sampler'")
     ids = table.column("gaussian_id").to_numpy().astype(np.int64)
     ranks = table.column("rank").to_numpy()
-    n_blocks = int(meta["n_blocks"])
+    n_blocks = n_blocks_of(meta, path)
     if len(ids) != n_blocks * TOKENS_PER_BLOCK:
         raise InputError(
             path, f"{len(ids)} rows, but n_blocks {n_blocks} needs {n_blocks * TOKENS_PER_BLOCK}"
         )
     if not np.array_equal(ranks, np.sort(ranks)):
         raise InputError(path, "rows are not in rank order")
+    _check_distinct(ids, path)
     return Selected(path, ids, meta["sampler"], n_blocks)
+
+
+def n_blocks_of(meta: dict[str, str], path: Path) -> int:
+    """The `n_blocks` of a selection's metadata: a positive integer, else a one-line error."""
+    value = meta.get("n_blocks")
+    if value is None:
+        raise InputError(path, "selected-tokens metadata lacks 'n_blocks'")
+    if not (value.isascii() and value.isdigit() and int(value) > 0):
+        raise InputError(path, f"selected-tokens metadata n_blocks {value!r} is not an integer > 0")
+    return int(value)
+
+
+def _check_distinct(ids: np.ndarray, path: Path) -> None:
+    """A one-line error for an id selected twice: every sampler picks each row at most once,
+    so copies are damage (the LLM would see one Gaussian many times)."""
+    unique, counts = np.unique(ids, return_counts=True)
+    if len(unique) < len(ids):
+        worst = int(np.argmax(counts))
+        raise InputError(
+            path, f"gaussian_id {unique[worst]} is selected {counts[worst]} times (ids must differ)"
+        )
 
 
 @dataclasses.dataclass

@@ -17,6 +17,7 @@ import pyarrow.parquet as pq
 
 from pipeline.core.errors import InputError, first_line
 from pipeline.core.integrity import content_metadata, table_problem
+from pipeline.core.text import decode_utf8
 
 # Parquet writer options, fixed so that the same table gives the same bytes. zstd(1) with
 # byte-stream-split takes ~16 % off float32 codes (benchmarks/select_tokens.py); floats gain
@@ -41,10 +42,14 @@ def _encode(pairs: dict[str, str]) -> dict[bytes, bytes]:
     return {k.encode(): v.encode() for k, v in pairs.items()}
 
 
-def metadata_of(schema: pa.Schema) -> dict[str, str]:
-    """The key-value metadata of a schema as strings (Arrow's own schema entry left out)."""
-    raw = schema.metadata or {}
-    return {k.decode(): v.decode() for k, v in raw.items() if k != b"ARROW:schema"}
+def metadata_of(schema: pa.Schema, path: Path) -> dict[str, str]:
+    """The key-value metadata of the schema of the file at `path` as strings (Arrow's own
+    schema entry left out); bytes that are not UTF-8 are a one-line error naming the file."""
+    pairs = [(k, v) for k, v in (schema.metadata or {}).items() if k != b"ARROW:schema"]
+    try:
+        return {decode_utf8(k, path): decode_utf8(v, path) for k, v in pairs}
+    except InputError as err:
+        raise InputError(path, f"its metadata is {err.problem}") from err
 
 
 def read_schema(path: Path, what: str) -> pa.Schema:
@@ -67,7 +72,7 @@ def read_verified(path: Path, columns: Sequence[str], what: str) -> pa.Table:
     except (OSError, pa.ArrowException) as err:
         problem = first_line(err)
         raise InputError(path, f"damaged {what} ({problem})") from err
-    problem = table_problem(table, metadata_of(table.schema), columns)
+    problem = table_problem(table, metadata_of(table.schema, path), columns)
     if problem is not None:
         raise InputError(path, problem)
     return table

@@ -5,12 +5,11 @@ Every array is written with a CRC32C of each chunk after its compressor (flipped
 the read) and with every chunk on disk, even one that equals the fill value (a missing
 chunk is therefore damage, not a zero frame). Opening a store checks that all chunks are
 there (`pipeline.core.integrity`); `read` turns a chunk that fails its checksum into an
-`InputError` naming the store and array.
+`InputError` naming the store, the array and the chunk.
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +18,8 @@ import zarr
 from zarr.codecs import Crc32cCodec
 
 from pipeline.core.errors import InputError, first_line
-from pipeline.core.integrity import zarr_problem
+from pipeline.core.integrity import bad_checksum, zarr_problem
+from pipeline.core.text import read_json
 
 DEFAULT = "auto"  # zarr's default compressor for the dtype (Zstd level 0 for numbers)
 
@@ -59,8 +59,8 @@ def _bad_metadata(path: Path) -> Path:
     none of its members' is)."""
     for meta in sorted(path.glob("*/zarr.json")):
         try:
-            json.loads(meta.read_text())
-        except (ValueError, UnicodeDecodeError):
+            read_json(meta)
+        except InputError:
             return meta
     return path / "zarr.json"
 
@@ -77,8 +77,8 @@ def open_store(
         members = dict(group.arrays())
     except (FileNotFoundError, zarr.errors.GroupNotFoundError) as err:
         raise InputError(path, f"not a {kind} (no zarr group here)") from err
-    except (ValueError, TypeError, KeyError) as err:  # JSON or metadata that zarr cannot parse
-        problem = first_line(err)
+    except (ValueError, TypeError, KeyError, RecursionError) as err:  # JSON zarr cannot parse
+        problem = "nested too deep to parse" if isinstance(err, RecursionError) else first_line(err)
         raise InputError(_bad_metadata(path), f"not valid zarr metadata ({problem})") from err
     for name in required:
         if name not in members:
@@ -93,11 +93,15 @@ def read(
     array: zarr.Array, selection: Any = Ellipsis, store: Path | str = "", orthogonal: bool = False
 ) -> np.ndarray:
     """`array[selection]` (`array.oindex[selection]` if `orthogonal`) as numpy; a chunk that
-    fails its checksum or does not decode is a one-line `InputError` naming `store` and the
-    array."""
+    fails its checksum is a one-line `InputError` naming `store`, the array and the chunk,
+    one that does not decode names `store` and the array."""
     try:
         return np.asarray(array.oindex[selection] if orthogonal else array[selection])
     except (ValueError, RuntimeError, OSError) as err:
-        problem = first_line(err)
-        where = Path(store) / array.basename if store else Path(array.basename)
-        raise InputError(where, f"damaged chunk data ({problem})") from err
+        name = array.basename
+        key = bad_checksum(Path(store), name, array) if store else None
+        if key is not None:  # zarr's own message holds the two checksums as raw bytes
+            problem = f"array '{name}' chunk {key} fails its CRC32C checksum (damaged)"
+            raise InputError(store, problem) from err
+        where = Path(store) / name if store else Path(name)
+        raise InputError(where, f"damaged chunk data ({first_line(err)})") from err

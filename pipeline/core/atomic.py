@@ -83,8 +83,8 @@ def output_lock(final: Path) -> Iterator[None]:
     while True:
         try:
             fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-        except PermissionError as err:  # the folder the user gave is not writable
-            raise PermissionError(err.errno, err.strerror, str(final.parent)) from err
+        except OSError as err:  # a read-only folder or mount: name the output, not its lock
+            raise OSError(err.errno, err.strerror, str(final)) from err
         try:
             if not _flock(fd, wait):
                 owner = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"

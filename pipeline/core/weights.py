@@ -7,7 +7,6 @@ never a traceback from the safetensors, pickle or JSON parser.
 
 from __future__ import annotations
 
-import json
 import pickle
 import re
 from collections.abc import Mapping
@@ -19,15 +18,13 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file
 
 from pipeline.core.errors import InputError, first_line
+from pipeline.core.text import read_json
 
 
 def read_json_object(path: Path | str) -> dict[str, Any]:
     """The JSON object in the file at `path`; not JSON or not an object is an `InputError`."""
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except (ValueError, UnicodeDecodeError) as err:  # JSONDecodeError is a ValueError
-        raise InputError(path, f"not valid JSON ({first_line(err)})") from err
+    data = read_json(path)
     if not isinstance(data, dict):
         raise InputError(path, f"expected a JSON object, found {type(data).__name__}")
     return data
@@ -83,7 +80,8 @@ def check_state_keys(
     path: Path | str, state: Mapping[str, torch.Tensor], expected: Mapping[str, torch.Tensor]
 ) -> None:
     """A one-line `InputError` naming the file unless `state` has exactly the keys and
-    shapes of `expected`: counts and the first few missing, unexpected and misshapen keys."""
+    shapes of `expected` (counts and the first few missing, unexpected and misshapen keys),
+    and a floating-point tensor of finite values wherever `expected` has one."""
     missing = [k for k in expected if k not in state]
     unexpected = [k for k in state if k not in expected]
     shapes = [
@@ -98,3 +96,15 @@ def check_state_keys(
     ]
     if problems:
         raise InputError(path, "keys do not map one to one: " + "; ".join(problems))
+    for key, value in expected.items():
+        if value.is_floating_point() and (problem := _float_problem(state[key])):
+            raise InputError(path, f"tensor {key} {problem}")
+
+
+def _float_problem(tensor: torch.Tensor) -> str:
+    """What is wrong with a tensor loaded into a floating-point weight ("" if nothing): an
+    integer one would be cast without a word, a NaN or inf would poison every output."""
+    if not tensor.is_floating_point():
+        return f"is {str(tensor.dtype).removeprefix('torch.')}, not floating point"
+    bad = int((~torch.isfinite(tensor)).sum())
+    return f"holds {bad} non-finite values (NaN or inf)" if bad else ""

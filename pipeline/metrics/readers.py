@@ -9,13 +9,19 @@ the question and type for MSQA), projected from the records of the benchmark's o
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import Any
 
 from pipeline.artifacts.qa import read_msqa, read_scanqa, read_sqa3d_annotations
 from pipeline.core.errors import InputError
+from pipeline.core.text import decode_utf8, parse_json
 from pipeline.metrics.llm_match import column_of
+
+# Every question's references are capped as predictions are (`score.MAX_PREDICTION_CHARS`):
+# each matcher and n-gram scorer loops over them, and 5 million answers to one question never
+# returned. A benchmark answer is a few words (ScanQA val: 8 answers at most, 162 characters).
+MAX_REFERENCES = 100
+MAX_REFERENCE_CHARS = 1000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,14 +49,12 @@ def _question_id(value: Any, where: str) -> str:
     return str(value)
 
 
-def _json_line(raw: bytes) -> tuple[Any, str]:
+def _json_line(raw: bytes, where: str) -> tuple[Any, str]:
     """The JSON value of one line and "", or None and what is wrong with the line."""
     try:
-        return json.loads(raw.decode("utf-8")), ""
-    except UnicodeDecodeError as err:
-        return None, f"not valid UTF-8 (byte {err.start + 1})"
-    except json.JSONDecodeError as err:
-        return None, f"not valid JSON ({err.msg}, column {err.colno})"
+        return parse_json(decode_utf8(raw, where), where), ""
+    except InputError as err:
+        return None, err.problem
 
 
 def read_predictions(
@@ -70,7 +74,7 @@ def read_predictions(
             if not raw.strip():
                 continue
             where = f"{path}:{number}"
-            record, problem = _json_line(raw)
+            record, problem = _json_line(raw, where)
             if not isinstance(record, dict):
                 if skip_bad_lines:
                     bad.append(number)
@@ -94,10 +98,18 @@ def read_predictions(
 
 
 def _scored(qid: str | int, answers: tuple[str, ...], where: str) -> str:
-    """The string key of a question that can be scored: one with at least one answer."""
+    """The string key of a question that can be scored: one with at least one answer, and
+    at most MAX_REFERENCES of at most MAX_REFERENCE_CHARS each."""
     if not answers:
         raise InputError(where, "no answers to score against (ScanQA's test split is scored "
                                 "on EvalAI only)")  # fmt: skip
+    if len(answers) > MAX_REFERENCES:
+        raise InputError(where, f"{len(answers)} answers (at most {MAX_REFERENCES})")
+    longest = max(len(a) for a in answers)
+    if longest > MAX_REFERENCE_CHARS:
+        raise InputError(
+            where, f"an answer of {longest} characters (at most {MAX_REFERENCE_CHARS})"
+        )
     return str(qid)
 
 

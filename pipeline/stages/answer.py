@@ -43,15 +43,16 @@ def _done_lines(part: Path, expected: str) -> list[str]:
     """Complete answer lines of a part file written for the same fingerprint (else none)."""
     if not part.is_file():
         return []
-    lines = part.read_text(encoding="utf-8").split("\n")
-    if not lines or lines[0] != json.dumps({"fingerprint": expected}):
+    lines = part.read_bytes().split(b"\n")
+    if lines[0] != json.dumps({"fingerprint": expected}).encode():
         return []
     done = []
-    for line in lines[1:]:
+    for raw in lines[1:]:
         try:
+            line = raw.decode("utf-8")
             json.loads(line)
-        except json.JSONDecodeError:
-            break  # a line torn by a crash, and everything after it
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            break  # a line torn by a crash (maybe inside a character), and everything after it
         done.append(line)
     return done
 

@@ -10,6 +10,7 @@ question like "what is here?" is about that place.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import torch
@@ -64,8 +65,8 @@ def parse_region(
     if box is not None and near is not None:
         raise InputError("--box", "give either --box or --near/--radius, not both")
     if near is not None:
-        if radius is None or radius <= 0:
-            raise InputError("--radius", "--near needs a positive --radius (metres)")
+        if radius is None or not 0 < radius < math.inf:  # NaN fails both comparisons
+            raise InputError("--radius", "--near needs a positive, finite --radius (metres)")
         centre = _floats(near, 3, "--near")
         return Region(centre - radius, centre + radius, centre, float(radius))
     if radius is not None:

@@ -14,17 +14,18 @@ scenes; the ablation tables read it.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 from pipeline.artifacts.gaussians import read_metadata
 from pipeline.artifacts.qa import Benchmarks, answers_name
+from pipeline.artifacts.selected import n_blocks_of
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
 from pipeline.core.ownership import OutputKind, distinct_outputs, text_starting
 from pipeline.core.params import check
 from pipeline.core.progress import StageTimer, console
+from pipeline.core.text import parse_json, read_text
 from pipeline.metrics import score, tables
 
 RESULTS_TABLES = text_starting("a results table", b"# Results\n")
@@ -49,7 +50,7 @@ def visual_blocks(selected_dir: Path, scenes: set[str]) -> float:
         path = Path(selected_dir) / f"{scene}.parquet"
         if not path.is_file():
             raise InputError(path, f"scene {scene} was answered but has no selected tokens")
-        counts.append(int(read_metadata(path)["n_blocks"]))
+        counts.append(n_blocks_of(read_metadata(path), path))
     return sum(counts) / len(counts)
 
 
@@ -58,12 +59,14 @@ def answered_scenes(predictions: Path) -> set[str]:
     if not predictions.is_file():
         raise InputError(predictions, "answers file not found (run the answer stage)")
     scenes = set()
-    for number, line in enumerate(predictions.read_text().splitlines(), start=1):
+    lines = read_text(predictions).split("\n")  # not splitlines: U+2028 may be in an answer
+    for number, line in enumerate(lines, start=1):
         if line.strip():
+            where = f"{predictions}:{number}"
             try:
-                scenes.add(json.loads(line)["scene_id"])
-            except (json.JSONDecodeError, KeyError, TypeError) as err:
-                raise InputError(f"{predictions}:{number}", f"not an answers line ({err})") from err
+                scenes.add(parse_json(line, where)["scene_id"])
+            except (KeyError, TypeError) as err:
+                raise InputError(where, f"not an answers line ({err})") from err
     return scenes
 
 

@@ -8,7 +8,6 @@ profile (`enabled: false`) it checks that the model directories the params name 
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -20,6 +19,7 @@ from pipeline.core.marker import write_disabled
 from pipeline.core.ownership import DISABLED, either
 from pipeline.core.params import DEFAULT_PARAMS, check
 from pipeline.core.progress import StageTimer, console
+from pipeline.core.text import parse_json, read_text
 from pipeline.vlm.checkpoints import MODEL_FOLDER, save
 from pipeline.vlm.tiny import TinyVLMParams, build
 
@@ -51,18 +51,16 @@ def corpus_texts(path: Path) -> list[str]:
     )
     texts: list[str] = []
     for file in files:
-        raw = file.read_text(encoding="utf-8")
+        raw = read_text(file)
         if file.suffix == ".txt":
             texts.extend(line.strip() for line in raw.splitlines() if line.strip())
             continue
-        try:
-            docs = (
-                [json.loads(line) for line in raw.splitlines() if line.strip()]
-                if file.suffix == ".jsonl"
-                else [json.loads(raw)]
-            )
-        except json.JSONDecodeError as err:
-            raise InputError(file, f"not valid JSON ({err.msg}, line {err.lineno})") from err
+        lines = enumerate(raw.split("\n"), start=1)  # not splitlines: U+2028 may be in a string
+        docs = (
+            [parse_json(line, f"{file}:{number}") for number, line in lines if line.strip()]
+            if file.suffix == ".jsonl"
+            else [parse_json(raw, file)]
+        )
         for doc in docs:
             texts.extend(_strings(doc, take=False))
     if not texts:

@@ -182,7 +182,9 @@ def test_bad_token_stores_are_one_line_errors(tmp_path: Path):
     chunk = good / "tokens" / "c" / "1" / "0" / "0"
     chunk.write_bytes(chunk.read_bytes()[:5])
     stores = open_token_stores(tmp_path / "tokens", ["a"])
-    cases["tokens: damaged chunk data"] = lambda: token_loader.read_frames(stores[0], 1)
+    cases["array 'tokens' chunk c/1/0/0 fails its CRC32C checksum"] = lambda: (
+        token_loader.read_frames(stores[0], 1)
+    )
     split = tmp_path / "split.txt"
     split.write_text("a\nmissing_scene\n")
     cases["lack a token store"] = lambda: open_token_stores(

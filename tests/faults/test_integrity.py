@@ -180,7 +180,7 @@ def test_flipped_bytes_in_a_views_chunk_fail_their_checksum(chain: Path, tmp_pat
     store = root / "views" / f"{SCENES[0]}.zarr"
     flip(store / "rgb_vlm" / "c" / "0" / "0" / "0" / "0", 40)
     line = error_line(extract_args(root))
-    assert line.startswith(f"{store / 'rgb_vlm'}: damaged chunk data (Stored and computed checksum")
+    assert line == f"{store}: array 'rgb_vlm' chunk c/0/0/0/0 fails its CRC32C checksum (damaged)"
     with pytest.raises(InputError, match="checksum"):
         read_views(store)
 
@@ -190,7 +190,7 @@ def test_flipped_bytes_in_a_token_chunk_fail_their_checksum(chain: Path, tmp_pat
     store = root / "tokens" / f"{SCENES[1]}.zarr"
     flip(store / "tokens" / "c" / "1" / "0" / "0", 100)
     line = error_line(encode_args(root))
-    assert line.startswith(f"{store / 'tokens'}: damaged chunk data (Stored and computed checksum")
+    assert line == f"{store}: array 'tokens' chunk c/1/0/0 fails its CRC32C checksum (damaged)"
     assert [p.name for p in (root / "targets2").iterdir()] == [f"{SCENES[0]}.zarr"]  # finished
 
 

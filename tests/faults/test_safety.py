@@ -306,7 +306,8 @@ def test_a_read_only_output_folder_is_one_line(scenes_root: Path, tmp_path: Path
     finally:
         out.chmod(0o755)
     assert result.returncode == 2
-    assert one_line_error(result.stderr, "sample-frames") == f"{out}: permission denied"
+    message = one_line_error(result.stderr, "sample-frames")
+    assert message == f"{out / SCENES[0]}.zarr: permission denied"  # the output, not its lock
     assert list(out.iterdir()) == []
 
 

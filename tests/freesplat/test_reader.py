@@ -144,7 +144,7 @@ def test_a_flipped_byte_in_a_codes_chunk_is_caught_when_read(stores, tmp_path):
     with pytest.raises(InputError) as err:
         scene.frames(np.array([3, 2]))
     message = str(err.value)
-    assert message.startswith(f"{store / 'codes'}: damaged chunk data (") and "\n" not in message
+    assert message == f"{store}: array 'codes' chunk c/2/0/0/0 fails its CRC32C checksum (damaged)"
 
 
 def test_frames_that_disagree_are_caught_at_open(tmp_path):
