@@ -98,7 +98,9 @@ stages:
       - pipeline/stages/train_ae.py
       - pipeline/artifacts/released.py
       - pipeline/artifacts/scannet.py
+      - pipeline/artifacts/scene_files.py
       - pipeline/artifacts/tokens.py
+      - pipeline/artifacts/user_data.py
       - pipeline/artifacts/zarr_groups.py
       - pipeline/autoencoder
       - pipeline/core
@@ -149,11 +151,18 @@ stages:
     deps:
       - data/views
       - data/targets
+      - ${train_splat.scene_list}  # the training scenes: a split file or ScanQA's train questions
       - ${released.splattalk_ckpt}  # released/none (a tracked placeholder) = train
       - pipeline/stages/train_splat.py
       - pipeline/artifacts/released.py
       - pipeline/artifacts/gaussians.py
+      - pipeline/artifacts/qa.py
+      - pipeline/artifacts/scannet.py
+      - pipeline/artifacts/scene_files.py
+      - pipeline/artifacts/scene_lists.py
       - pipeline/artifacts/tables.py
+      - pipeline/artifacts/trained_scenes.py
+      - pipeline/artifacts/user_data.py
       - pipeline/artifacts/views.py
       - pipeline/artifacts/zarr_groups.py
       - pipeline/core
@@ -163,6 +172,7 @@ stages:
       - train_splat
       - released
       - import_checkpoint
+      - scenes.missing
     outs:
       - data/splat:
           persist: true
@@ -187,6 +197,7 @@ stages:
       - pipeline/artifacts/gaussians.py
       - pipeline/artifacts/scene_files.py
       - pipeline/artifacts/tables.py
+      - pipeline/artifacts/trained_scenes.py
       - pipeline/artifacts/views.py
       - pipeline/artifacts/zarr_groups.py
       - pipeline/core
@@ -245,6 +256,7 @@ stages:
       - pipeline/artifacts/selected.py
       - pipeline/artifacts/tables.py
       - pipeline/artifacts/tokens.py
+      - pipeline/artifacts/trained_scenes.py
       - pipeline/artifacts/zarr_groups.py
       - pipeline/autoencoder
       - pipeline/core
@@ -298,16 +310,22 @@ stages:
   evaluate:
     cmd: >-
       splattalk evaluate --qa ${qa_root} --answers data/answers --selected data/selected
-      --metrics reports/metrics --tables reports/tables.md
+      --metrics reports/metrics --tables reports/tables.md --splat data/splat --lora data/lora
     deps:
       - ${qa_root}
       - data/answers
       - data/selected
+      - data/splat
+      - data/lora
       - ${score.judge}
       - pipeline/stages/evaluate.py
       - pipeline/artifacts/gaussians.py
       - pipeline/artifacts/qa.py
+      - pipeline/artifacts/selected.py
       - pipeline/artifacts/tables.py
+      - pipeline/artifacts/tokens.py
+      - pipeline/artifacts/trained_scenes.py
+      - pipeline/artifacts/zarr_groups.py
       - pipeline/core
       - pipeline/metrics
       - pipeline/vlm/checkpoints.py

@@ -43,6 +43,7 @@ def tiny_paper(profiles: Path) -> dict:
     released = {k: paper["train_splat"][k] for k in ("view_sampler", "cycle_momentum")}
     short = {"steps": 4, "pct_start": 0.3, "checkpoint_every": 4}
     profile["train_splat"] = demo["train_splat"] | released | short
+    profile["train_splat"]["scene_list"] = "user/benchmarks/ScanQA_v1.0_train.json"
     paper_model = paper["train_splat"]["model"]  # the released network at the demo's widths
     profile["train_splat"]["model"] = demo["train_splat"]["model"] | {
         k: paper_model[k] for k in ("mode", "color_from_pixels")
@@ -74,6 +75,11 @@ def checkout(clone: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:  # 
     (user / "benchmarks").mkdir()
     for path in FIXTURES.glob("*.json"):
         shutil.copy(path, user / "benchmarks" / path.name)
+    # ScanQA's training questions name the 3D model's training scenes (hand-made, one record)
+    train = {"scene_id": "scene0000_00", "question_id": "train-scene0000_00-0",
+             "answers": ["a chair"], "question": "What is by the door?", "object_ids": [1],
+             "object_names": ["chair"]}  # fmt: skip
+    (user / "benchmarks" / "ScanQA_v1.0_train.json").write_text(json.dumps([train]))
     make_tiny_vlm.run(make_tiny_vlm.TinyVLMParams(), user / "benchmarks", clone / MODEL)
     profile = yaml.safe_dump(tiny_paper(clone / "profiles"), sort_keys=False)
     (clone / "profiles" / "paper-tiny.yaml").write_text(profile)
@@ -126,6 +132,10 @@ def test_dvc_repro_runs_the_paper_dag_on_the_users_data_without_writing_it(check
         metrics = json.loads((checkout / "reports" / "metrics" / f"{dataset}.json").read_text())
         assert metrics["n"] == len(lines) and metrics["unanswered"] == asked - len(lines)
         assert metrics["visual_blocks"] == 1.0
+        assert metrics["trained_on_evaluated_scenes"] == 0
+    assert (data / "splat" / "train_scenes.txt").read_text() == "scene0000_00\n"  # not val's
+    trained = json.loads((checkout / "reports" / "train_splat" / "metrics.json").read_text())
+    assert trained["train_scenes"] == 1
     assert "Table 1" in (checkout / "reports" / "tables.md").read_text()
     assert sh(["git", "status", "--porcelain", "--", "user"], checkout) == ""
     assert "up to date" in sh(["dvc", "repro"], checkout)

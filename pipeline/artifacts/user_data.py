@@ -114,3 +114,17 @@ def selected_scenes(
     if not found:
         raise InputError(scenes_root, "none of the scenes the split files list is here")
     return found, absent
+
+
+def keep_present(scene_ids: list[str], folder: Path, listing: Path, stage: str) -> list[str]:
+    """The scenes of `scene_ids` (read from `listing`) with a `<scene>.zarr` store in
+    `folder`, the others counted in one printed line (`scenes.missing: skip`); all of them
+    when none is there, so that the reader's error names them."""
+    from pipeline.core.progress import console
+
+    present = [s for s in scene_ids if (Path(folder) / f"{s}.zarr").is_dir()]
+    if len(present) < len(scene_ids):
+        left_out = len(scene_ids) - len(present)
+        console.print(f"{stage}: {left_out} scene(s) of {listing} have no store in {folder}, "
+                      "left out (scenes.missing: skip)", highlight=False)  # fmt: skip
+    return present or scene_ids

@@ -145,9 +145,19 @@ def open_scene(views_path: Path, targets_path: Path) -> SceneStore:
     )
 
 
-def open_scenes(views_dir: Path, targets_dir: Path) -> list[SceneStore]:
-    """Every `<scene>.zarr` under `views_dir` that has a targets store, sorted by name."""
+def open_scenes(
+    views_dir: Path, targets_dir: Path, only: list[str] | None = None, where: Path | None = None
+) -> list[SceneStore]:
+    """Every `<scene>.zarr` under `views_dir` (or only the scenes `only` lists, read from the
+    scene list `where`), each with its targets store, sorted by name."""
     paths = sorted(Path(views_dir).glob("*.zarr"))
+    if only is not None:
+        absent = sorted(set(only) - {p.stem for p in paths})
+        if absent:
+            shown = ", ".join(absent[:3]) + (" ..." if len(absent) > 3 else "")
+            raise InputError(where or views_dir, f"{len(absent)} listed scene(s) have no views "
+                             f"store in {views_dir}: {shown}")  # fmt: skip
+        paths = [p for p in paths if p.stem in set(only)]
     if not paths:
         raise InputError(views_dir, "no <scene>.zarr views stores here")
     missing = [p.name for p in paths if not (Path(targets_dir) / p.name).exists()]

@@ -13,6 +13,7 @@ import torch
 from safetensors.torch import save_file
 from torch import Tensor, nn
 
+from pipeline.artifacts.trained_scenes import TRAIN_SCENES
 from pipeline.core.errors import InputError, first_line
 from pipeline.core.ownership import folder_of
 from pipeline.core.weights import load_weights, read_json_object
@@ -80,7 +81,8 @@ def with_fusion_thresholds(model: SplatModel, rel: float | None, absolute: float
     return model
 
 
-MODEL_FOLDER = folder_of("a 3D model folder", [WEIGHTS, CONFIG], CONFIG)
+# The weights, the config, and which scenes train-splat trained it on (train_scenes.txt).
+MODEL_FOLDER = folder_of("a 3D model folder", [WEIGHTS, CONFIG, TRAIN_SCENES], CONFIG)
 
 
 def save_model(model: SplatModel, out: Path) -> None:

@@ -47,6 +47,8 @@ class ScoreParams:
     judge_revision: str | None = None  # pin a commit sha when judge is a hub id
     judge_dtype: str = param("auto", choices=DTYPES)  # bf16 on CUDA, float32 on CPU
     judge_max_new_tokens: int = param(16, ge=1)
+    # evaluate: scoring a scene the 3D model or the LoRA was trained on is an error unless true
+    allow_trained_scenes: bool = False
 
 
 def _join(

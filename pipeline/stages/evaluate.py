@@ -20,6 +20,7 @@ from typing import Any
 from pipeline.artifacts.gaussians import read_metadata
 from pipeline.artifacts.qa import Benchmarks, answers_name
 from pipeline.artifacts.selected import n_blocks_of
+from pipeline.artifacts.trained_scenes import trained_evaluated
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
 from pipeline.core.ownership import OutputKind, distinct_outputs, text_starting
@@ -81,9 +82,12 @@ def run(
     tables_out: Path,
     device: str = "auto",
     blind: bool = False,
+    models: dict[str, Path] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Score each of `benchmarks.datasets` (and, with `blind`, its `<dataset>.blind.jsonl`
-    answers); write `metrics_out/<name>.json` and `tables_out`."""
+    answers); write `metrics_out/<name>.json` and `tables_out`. A scene that a model of
+    `models` (name -> folder: the 3D model, the LoRA) was trained on is not scored unless
+    `params.allow_trained_scenes`; each metrics file records how many there were."""
     distinct_outputs(metrics_out, tables_out)
     METRICS_FOLDER.check(Path(metrics_out))  # before scoring: a path not ours fails at once
     RESULTS_TABLES.check(Path(tables_out))
@@ -97,6 +101,7 @@ def run(
         predictions = Path(answers_dir) / f"{name}.jsonl"
         annotations = benchmarks.annotations(dataset, qa_dir)
         scenes = answered_scenes(predictions)
+        trained = trained_evaluated(scenes, models or {}, params.allow_trained_scenes)
         blocks = 0.0 if no_tokens else visual_blocks(selected_dir, scenes)
         metrics = score.score(
             dataset,
@@ -107,7 +112,7 @@ def run(
             judge=judge if dataset == "msqa" else None,
             judge_name=params.judge,
         )
-        results[name] = metrics | {"visual_blocks": blocks}
+        results[name] = metrics | {"visual_blocks": blocks, "trained_on_evaluated_scenes": trained}
         console.print(f"evaluate: {name}: {score.summary(metrics)}", highlight=False)
     with atomic_path(metrics_out, METRICS_FOLDER) as tmp:
         tmp.mkdir()

@@ -17,6 +17,7 @@ from pathlib import Path
 import torch
 
 from pipeline.artifacts.qa import Question, read_dataset
+from pipeline.artifacts.trained_scenes import TRAIN_SCENES, write_trained_scenes
 from pipeline.core.atomic import atomic_path
 from pipeline.core.distributed import device_for_rank
 from pipeline.core.errors import InputError
@@ -31,7 +32,7 @@ from pipeline.vlm.prompting import SceneInputs, pad_right, training_example, use
 
 ADAPTER_FOLDER = folder_of(
     "a LoRA adapter folder",
-    ["adapter_config.json", "adapter_model.safetensors", "README.md"],
+    ["adapter_config.json", "adapter_model.safetensors", "README.md", TRAIN_SCENES],
     "adapter_config.json",
 )
 
@@ -117,6 +118,7 @@ def run(
     model.eval()
     with atomic_path(out, either(ADAPTER_FOLDER, DISABLED)) as tmp:
         model.save_pretrained(tmp)
+        write_trained_scenes(tmp, [q.scene_id for _, q in train])
     timer.summary(
         len(train) * params.epochs,
         f"{steps} steps, mean loss {total / steps:.3f}, "

@@ -12,6 +12,7 @@ import pytest
 
 from pipeline.artifacts.qa import read_dataset
 from pipeline.core.errors import InputError
+from pipeline.core.fingerprint import read_stamp
 from pipeline.stages import answer
 from pipeline.vlm.answerer import AnswerParams, finish
 from pipeline.vlm.prompting import SceneInputs
@@ -55,7 +56,7 @@ def test_resumes_from_a_part_file(tiny_dir: Path, qa_dir: Path, artifacts, tmp_p
     full = tmp_path / "full"
     _run(params, qa_dir, artifacts, full)
     lines = (full / "scanqa.jsonl").read_text().splitlines()
-    header = json.dumps({"fingerprint": (full / ".scanqa.fingerprint").read_text().strip()})
+    header = json.dumps({"fingerprint": read_stamp(full / "scanqa.jsonl")})
     resumed = tmp_path / "resumed"
     resumed.mkdir()
     fake = dict(json.loads(lines[0]), prediction="kept from the first run")
