@@ -139,8 +139,10 @@ def table_problem(table: Any, metadata: dict[str, str], columns: Iterable[str]) 
         return f"{table.num_rows} rows, its metadata records {metadata[ROWS_KEY]} (damaged)"
     try:
         digests = json.loads(metadata[DIGESTS_KEY])
-    except json.JSONDecodeError:
+    except (json.JSONDecodeError, RecursionError):
         return "its content hash metadata is not valid JSON (damaged)"
+    if not isinstance(digests, dict):
+        return "its content hash metadata is not a mapping (damaged)"
     for name in columns:
         if column_sha256(table.column(name)) != digests.get(name):
             return f"column {name} does not match its content hash (damaged)"
