@@ -152,3 +152,18 @@ def lightning_checkpoint(state: dict[str, torch.Tensor]) -> dict:
         "optimizer_states": [optimizer.state_dict()],
         "lr_schedulers": [scheduler.state_dict()],
     }
+
+
+def torch21_lightning_checkpoint(state: dict[str, torch.Tensor], payload: object = None) -> dict:
+    """`lightning_checkpoint` as torch 2.1.2 + Lightning wrote it: torch 2.1's OneCycleLR kept
+    its `anneal_func` as a bound method in its state dict, so the `lr_schedulers` entry
+    pickles the scheduler object itself (and through it the optimizer); `hyper_parameters`
+    holds `payload` (an object whose unpickling would run code, for the safety tests)."""
+    checkpoint = lightning_checkpoint(state)
+    param = torch.nn.Parameter(torch.zeros(2))
+    optimizer = torch.optim.Adam([param], lr=1e-4)
+    scheduler = torch.optim.lr_scheduler.OneCycleLR(optimizer, max_lr=1e-4, total_steps=10)
+    # a bound method, as torch 2.1's `anneal_func` (`_annealing_cos`) was
+    checkpoint["lr_schedulers"] = [scheduler.state_dict() | {"anneal_func": scheduler.get_lr}]
+    checkpoint["hyper_parameters"] = {"optimizer_class": torch.optim.Adam, "cfg": payload}
+    return checkpoint

@@ -16,6 +16,8 @@ from released_weights import (
     lightning_checkpoint,
     released_keys,
     rule_state,
+    small_encoder_keys,
+    torch21_lightning_checkpoint,
 )
 from safetensors.torch import load_file
 from typer.testing import CliRunner
@@ -26,7 +28,7 @@ from pipeline.autoencoder.released import convert_autoencoder
 from pipeline.cli import app
 from pipeline.core.errors import InputError
 from pipeline.core.params import from_mapping
-from pipeline.core.weights import load_torch_pickle
+from pipeline.core.weights import Inert, load_torch_pickle
 from pipeline.freesplat.released_checkpoint import DROPPED, convert_splattalk
 from pipeline.stages import import_checkpoint
 
@@ -109,28 +111,74 @@ class Boom:
         return (os.system, ("touch pwned",))
 
 
-def test_a_pickled_call_is_refused_and_nothing_written(tmp_path: Path):
+class Eval:
+    def __reduce__(self):
+        return (eval, ("__import__('os').system('touch pwned')",))
+
+
+class Module:  # `__import__("os")` when unpickled
+    def __reduce__(self):
+        return (__import__, ("os",))
+
+
+class LiveSystem:  # `getattr(<the os module>, "system")` when unpickled
+    def __reduce__(self):
+        return (getattr, (Module(), "system"))
+
+    def __call__(self, *args):  # pickle asks a reduce function to be callable; never called
+        raise AssertionError("called")
+
+
+class Getattr:  # the result of `builtins.getattr` on a live object, called
+    def __reduce__(self):
+        return (LiveSystem(), ("touch pwned",))
+
+
+@pytest.mark.parametrize("payload", [Boom(), Eval(), Getattr()], ids=["system", "eval", "getattr"])
+def test_a_payload_stays_inert_and_nothing_is_written(tmp_path: Path, monkeypatch, payload):
+    monkeypatch.chdir(tmp_path)
     bad = tmp_path / "bad.ckpt"
-    torch.save({"state_dict": {}, "hyper_parameters": Boom()}, bad)
-    with pytest.raises(InputError, match=r"refused: the pickle names the global .*system"):
-        load_torch_pickle(bad)
+    torch.save(torch21_lightning_checkpoint({"encoder.x": torch.ones(2)}, payload), bad)
+    loaded = load_torch_pickle(bad)
+    assert isinstance(loaded["hyper_parameters"]["cfg"], Inert)
     plain = tmp_path / "plain.pth"
-    with plain.open("wb") as f:
-        pickle.dump({"x": Boom()}, f)
+    with plain.open("wb") as f:  # a plain pickle (no torch zip): the legacy reader, same gate
+        pickle.dump({"x": payload}, f)
     out = CliRunner().invoke(app, ["import-checkpoint", "--splattalk", str(bad), "--autoencoder",
                                    str(plain), "--out-splat", str(tmp_path / "splat"),
                                    "--out-ae", str(tmp_path / "ae")])  # fmt: skip
-    assert (
-        out.exit_code == 2 and "refused" in out.output and len(out.output.strip().splitlines()) == 1
-    )
+    assert out.exit_code == 2 and len(out.output.strip().splitlines()) == 1, out.output
     assert not (tmp_path / "splat").exists() and not (tmp_path / "ae").exists()
-    assert not Path("pwned").exists() and not (tmp_path / "pwned").exists()
+    assert not (tmp_path / "pwned").exists()
 
 
-def test_lightning_entries_load_weights_only(tmp_path: Path):
+def test_lightning_entries_load_as_data(tmp_path: Path):
     path = tmp_path / "x.ckpt"
     torch.save(lightning_checkpoint({"encoder.a": torch.ones(2)}), path)
     assert load_torch_pickle(path)["global_step"] == 44700
+
+
+def test_a_torch_21_lightning_checkpoint_imports_and_its_payload_never_runs(
+    tmp_path: Path, monkeypatch
+):
+    """As torch 2.1.2 + Lightning wrote it (the scheduler object, its bound method and the
+    optimizer class pickled), with a payload beside: `torch.load(weights_only=True)` refuses
+    the file; import-checkpoint keeps its tensors and runs nothing."""
+    from freesplat.test_released import small_ae_checkpoint
+
+    monkeypatch.chdir(tmp_path)
+    state = rule_state(small_encoder_keys(2))
+    ckpt = tmp_path / "epoch=75-step=44700.ckpt"
+    torch.save(torch21_lightning_checkpoint(state, Boom()), ckpt)
+    with pytest.raises(pickle.UnpicklingError):
+        torch.load(ckpt, weights_only=True)
+    params = import_checkpoint.ImportCheckpointParams(2, depth_multiplier=0.06)
+    import_checkpoint.run(params, ckpt, small_ae_checkpoint(tmp_path / "best_ckpt.pth"),
+                          tmp_path / "splat", tmp_path / "ae")  # fmt: skip
+    assert not (tmp_path / "pwned").exists()
+    written = load_file(tmp_path / "splat" / "model.safetensors")
+    kept = [k for k in state if k.removeprefix("encoder.") in written]
+    assert kept and all(torch.equal(written[k.removeprefix("encoder.")], state[k]) for k in kept)
 
 
 def test_foreign_keys_are_one_line_with_counts(tmp_path: Path):

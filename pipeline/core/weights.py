@@ -8,7 +8,7 @@ never a traceback from the safetensors, pickle or JSON parser.
 from __future__ import annotations
 
 import pickle
-import re
+import types
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -53,26 +53,63 @@ def load_weights(path: Path | str, device: torch.device | str = "cpu") -> dict[s
         raise InputError(path, f"not a readable safetensors file ({first_line(err)})") from err
 
 
-# Globals a torch pickle may name beyond what `torch.load(weights_only=True)` already takes
-# (tensors, storages, dtypes, OrderedDict, builtin containers and scalars): none.
-ALLOWED_GLOBALS: tuple[Any, ...] = ()
+class Inert:
+    """What a pickled global outside torch's weights-only allow-list (tensors, storages,
+    dtypes, OrderedDict, builtin scalars and containers) becomes: a Lightning checkpoint
+    pickles its scheduler, optimizer and their bound methods, and an unsafe file its
+    `os.system`. Each is replaced by this class, which takes any arguments, state and items
+    and keeps none of them, so no code of the file runs; only tensors come back real."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        pass
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Inert:
+        return Inert()
+
+    def __setstate__(self, state: Any) -> None:
+        pass
+
+    def __setitem__(self, key: Any, value: Any) -> None:
+        pass
+
+    def append(self, item: Any) -> None:
+        pass
+
+    def extend(self, items: Any) -> None:
+        pass
+
+
+class InertUnpickler(pickle.Unpickler):
+    """The standard unpickler with one gate: every global the pickle names is looked up in
+    torch's own weights-only allow-list, and anything else is `Inert`. The standard
+    unpickler calls and builds only what this returns, so nothing outside that list runs."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        from torch._weights_only_unpickler import _get_allowed_globals
+
+        return _get_allowed_globals().get(f"{module}.{name}", Inert)
+
+
+def _inert_load(stream: Any, **kwargs: Any) -> Any:
+    return InertUnpickler(stream, **kwargs).load()
+
+
+# A pickle module for `torch.load(pickle_module=...)`: torch reads storages itself and
+# unpickles the rest with this module's `Unpickler` (and `load`, for the legacy format).
+INERT_PICKLE = types.SimpleNamespace(Unpickler=InertUnpickler, load=_inert_load, __name__="inert")
 
 
 def load_torch_pickle(path: Path | str) -> Any:
-    """The content of a `torch.save` file, read with `weights_only=True` and the allow-list
-    above: a pickle that names any other global (a class, `os.system`...) is refused with an
-    `InputError` naming it, before anything in it runs."""
+    """The content of a `torch.save` file with every global it names outside torch's
+    weights-only allow-list standing for an `Inert` placeholder (`InertUnpickler`): nothing
+    in the file runs, and what is not a tensor, a number, a string or a container of them
+    comes back inert (a Lightning checkpoint's scheduler and optimizer objects, a payload)."""
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "checkpoint not found")
     try:
-        with torch.serialization.safe_globals(list(ALLOWED_GLOBALS)):
-            return torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as err:
-        named = re.search(r"GLOBAL ([\w.]+)", str(err))
-        what = f"the global {named.group(1)}" if named else "an object outside the allow-list"
-        raise InputError(path, f"refused: the pickle names {what} (weights-only load)") from err
-    except (RuntimeError, OSError, EOFError, ValueError) as err:
+        return torch.load(path, map_location="cpu", weights_only=False, pickle_module=INERT_PICKLE)
+    except (pickle.UnpicklingError, RuntimeError, OSError, EOFError, ValueError) as err:
         raise InputError(path, f"not a readable torch checkpoint ({first_line(err)})") from err
 
 
@@ -82,6 +119,11 @@ def check_state_keys(
     """A one-line `InputError` naming the file unless `state` has exactly the keys and
     shapes of `expected` (counts and the first few missing, unexpected and misshapen keys),
     and a floating-point tensor of finite values wherever `expected` has one."""
+    if not isinstance(state, Mapping):
+        raise InputError(path, f"its state dict is a {type(state).__name__}, not a mapping")
+    foreign = [str(k) for k, v in state.items() if not isinstance(v, torch.Tensor)]
+    if foreign:
+        raise InputError(path, f"{len(foreign)} state dict entries are not tensors ({foreign[0]})")
     missing = [k for k in expected if k not in state]
     unexpected = [k for k in state if k not in expected]
     shapes = [

@@ -2,8 +2,10 @@
 checkpoints -> our model folders (docs/released.md).
 
 `--splattalk` is the Lightning `.ckpt` of the 3D model, `--autoencoder` the `best_ckpt.pth`
-saved through `nn.DataParallel`. Both are read with `torch.load(weights_only=True)` and no
-extra allowed globals (`core.weights.load_torch_pickle`), converted with a strict one-to-one
+saved through `nn.DataParallel`. Both are read without running anything in them
+(`core.weights.load_torch_pickle`: globals outside torch's weights-only allow-list become
+inert placeholders, so a torch 2.1 Lightning file with its pickled scheduler loads, and
+only the tensors under `state_dict` are kept), converted with a strict one-to-one
 key mapping, loaded into our modules with `strict=True`, then written as the folders
 `train-splat` (`mode: released`) and `train-ae` write: `model.safetensors` + `config.json`
 each. Nothing is written unless both convert, and the two folders appear together or not
