@@ -51,8 +51,8 @@ def tiny_paper(profiles: Path) -> dict:
     profile["sample_frames"]["count"] = 4
     profile["train_ae"]["epochs"] = 2
     profile["select_tokens"] |= {"n_blocks": 1, "chunk": 8192}
-    profile["extract_tokens"] |= {"model": MODEL, "batch_size": 16}
-    profile["answer"] |= {"model": MODEL, "max_new_tokens": 4}  # the released 1,024: slow on CPU
+    profile["extract_tokens"] |= {"model": MODEL, "batch_size": 16, "dtype": "auto"}  # fp16: GPU
+    profile["answer"] |= {"model": MODEL, "max_new_tokens": 4, "dtype": "auto"}  # 1,024: slow
     profile["score"] |= {"judge": MODEL, "judge_max_new_tokens": 4}
     return profile
 
