@@ -4,9 +4,13 @@ CPU: the tiny demo model (`--tiny DIR`). GPU (when present): randomly initialise
 of the real 0.5B and 7B configs. Two comparisons, each measured in the same run and shown
 as a speed-up ratio:
 
-- one question, greedy decoding with the KV cache on (ours) against off (the released code);
+- one question, greedy decoding with the KV cache on (ours, and the released code, whose
+  `generate` on `inputs_embeds` keeps the cache) against off (our uncached reference loop,
+  the tests' oracle: the ratio is what the cache is worth, not a gain over the released
+  code);
 - one scene's questions in batches, its prompt up to the last visual block prefilled once
-  and reused (ours, the answer stage) against prefilled with every batch.
+  and reused (ours, the answer stage) against prefilled with every batch (as the released
+  code does, one question at a time): this ratio is the gain over the released decoding.
 
     python -m benchmarks.answer --tiny data/models/tiny-llava-ov [--sizes 0.5b 7b]
 """
