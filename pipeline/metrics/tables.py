@@ -140,5 +140,20 @@ def render(results: dict[str, dict[str, Any]], settings: RunSettings, split: str
         "",
         paper["table2"]["note"].strip(),
         "",
+        *_judge_note(results.get("msqa")),
     ]
     return "\n".join(parts)
+
+
+def _judge_note(msqa: dict[str, Any] | None) -> list[str]:
+    """Who graded this run's Table 2, beside who graded the paper's: not the same judge."""
+    if not msqa:
+        return []
+    failures = msqa.get("parse_failures", 0)
+    return [
+        f"This run's LLM-Match was graded by `{msqa.get('judge')}` with this project's judge "
+        f"prompt ({failures} of {msqa['n']} replies held no score). The published MSR3D rows "
+        "were graded by GPT-4o with MSR3D's own prompt, which is not public: the two columns "
+        "are not comparable.",
+        "",
+    ]
