@@ -100,6 +100,7 @@ train_ae:  # one autoencoder over the training scenes: D -> C on the unit sphere
   decoder_dims: [64, 128]  # paper: [512, 1024, 2048] (C -> 512 ... -> D)
   lr: 1.0e-3  # paper: 1e-4 (AdamW)
   weight_decay: 0.01  # paper: torch's AdamW default, 0.01
+  loss: ours  # cosine per token; paper: released (per channel down the batch, docs/autoencoder.md)
   batch_size: 256  # paper: 256 (per rank under torchrun)
   epochs: 30  # paper: 100
   frames_per_scene: 20  # paper: 20 random frames per scene (0 = all)
@@ -177,7 +178,8 @@ lora:  # the optional finetune stage; when disabled it writes data/lora/disabled
   seed: 0
 
 train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values beside each
-  steps: 120  # paper: 300001 (the tested SplatTalk checkpoint is ~45k steps)
+  steps: 120  # paper: 44700, where the released checkpoint stopped
+  schedule_steps: null  # the one-cycle length, null = steps; paper: 300001 (the released config)
   context_views: 4  # paper: 100
   target_views: 2  # paper: 100
   view_sampler: released  # from the whole pool per step (as released) | fixed: context only

@@ -100,6 +100,7 @@ train_ae:  # one autoencoder over the training scenes: D -> C on the unit sphere
   decoder_dims: [64, 128]  # paper: [512, 1024, 2048] (C -> 512 ... -> D)
   lr: 1.0e-3  # paper: 1e-4 (AdamW)
   weight_decay: 0.01  # paper: torch's AdamW default, 0.01
+  loss: ours  # cosine per token; paper: released (per channel down the batch, docs/autoencoder.md)
   batch_size: 256  # paper: 256 (per rank under torchrun)
   epochs: 15  # learn profile (24 rooms; paper: 100)
   frames_per_scene: 20  # paper: 20 random frames per scene (0 = all)
@@ -178,6 +179,7 @@ lora:  # the optional finetune stage; when disabled it writes data/lora/disabled
 
 train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values beside each
   steps: 3000  # learn profile: the codes keep improving (docs/learning.md)
+  schedule_steps: null  # the one-cycle length, null = steps; paper: 300001 (the released config)
   context_views: 4  # paper: 100
   target_views: 2  # paper: 100
   view_sampler: released  # from the whole pool per step (as released) | fixed: context only

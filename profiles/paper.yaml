@@ -68,6 +68,7 @@ train_ae:
   decoder_dims: [512, 1024, 2048]
   lr: 1.0e-4
   weight_decay: 0.01
+  loss: released  # the released train.py: MSE + 1 - mean cosine per channel down the batch
   batch_size: 256
   epochs: 100
   frames_per_scene: 20
@@ -141,7 +142,8 @@ lora:  # SplatTalk zero-shot; `-S lora.enabled=true` gives -ScanQA-FT (split tra
   seed: 0
 
 train_splat:
-  steps: 300001  # the released config; the tested SplatTalk checkpoint is ~45k steps
+  steps: 44700  # where training stops: the released checkpoint is step 44,700 (epoch=75-step=44700)
+  schedule_steps: 300001  # the released config's max_steps: the one-cycle length (lr ~0.95e-4 at 44,700)
   context_views: 100
   target_views: 100
   lr: 1.0e-4

@@ -56,11 +56,16 @@ def test_the_paper_profiles_use_the_released_modes_and_protocol():
     assert paper["train_splat"]["model"]["mode"] == "released"
     assert paper["train_splat"]["cycle_momentum"] is False
     assert paper["train_splat"]["view_sampler"] == "released"
+    # the released checkpoint: step 44,700 of the released 300,001-step one-cycle schedule
+    splat = paper["train_splat"]
+    assert (splat["steps"], splat["schedule_steps"]) == (44700, 300001)
+    assert paper["train_ae"]["loss"] == "released"
     assert paper["select_tokens"]["entropy_precision"] == "released"
     assert paper["answer"]["postprocess"] == "released"
     assert "7b" in paper["answer"]["model"]
     small = yaml.safe_load((PROFILES / "paper-0.5b.yaml").read_text())
     assert "0.5b" in small["answer"]["model"] and small["train_splat"] == paper["train_splat"]
+    assert small["train_ae"]["loss"] == "released"
 
 
 def _checkout(tmp_path: Path) -> Path:

@@ -97,9 +97,23 @@ class Autoencoder(nn.Module):
 
 
 def reconstruction_loss(recon: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """MSE + (1 - cosine), the cosine taken per token vector (the released code: per channel)."""
+    """MSE + (1 - cosine), the cosine taken per token vector (`train_ae.loss: ours`)."""
     cosine = F.cosine_similarity(recon, target, dim=-1)
     return F.mse_loss(recon, target) + (1.0 - cosine).mean()
+
+
+def released_loss(recon: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """The released training script's loss (`train_ae.loss: released`), in its order of
+    operations: the mean squared error over every element plus 1 - the mean of one cosine per
+    channel, each taken down the batch (dim 0), both weighted 1. It depends on which tokens
+    share a batch."""
+    squared_error = ((recon - target) ** 2).mean()
+    cosine = F.cosine_similarity(recon, target, dim=0)
+    return squared_error + (1 - cosine.mean())
+
+
+# `train_ae.loss`: the loss of a batch [B, D] of reconstructions and their tokens
+LOSSES = {"ours": reconstruction_loss, "released": released_loss}
 
 
 def save_autoencoder(model: Autoencoder, ae_dir: Path) -> None:

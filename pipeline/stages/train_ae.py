@@ -1,6 +1,7 @@
 """The `train-ae` stage: one autoencoder over the tokens of every training scene.
 
-AdamW, MSE + (1 - per-token cosine), the best epoch by held-out loss kept, as the paper's
+AdamW, MSE + (1 - cosine) with the cosine per token (`loss: ours`) or, as the released code,
+per channel down the batch (`released`), the best epoch by held-out loss kept, as the paper's
 released code (docs/autoencoder.md). Held-out scenes are chosen by seed from the training
 list; with a single scene, held-out frames of it stand in (metrics.json says so).
 Writes `model.safetensors` + `config.json` and `metrics.json` (held-out cosine and
@@ -26,12 +27,7 @@ from torch.nn.parallel import DistributedDataParallel
 from pipeline.artifacts.scannet import read_split
 from pipeline.artifacts.tokens import TokenStore, open_token_stores, scene_id, token_source
 from pipeline.autoencoder.batches import TokenLoader, count_tokens
-from pipeline.autoencoder.model import (
-    Autoencoder,
-    AutoencoderConfig,
-    reconstruction_loss,
-    save_autoencoder,
-)
+from pipeline.autoencoder.model import LOSSES, Autoencoder, AutoencoderConfig, save_autoencoder
 from pipeline.autoencoder.released import load_released_autoencoder
 from pipeline.core.atomic import atomic_path
 from pipeline.core.distributed import process_group, sum_over_ranks
@@ -48,12 +44,15 @@ METRICS = "metrics.json"
 
 @dataclasses.dataclass
 class TrainAEParams:
-    """`train_ae` section of params.yaml; the defaults are the paper's."""
+    """`train_ae` section of params.yaml; the defaults are the paper's, but for `loss` (the
+    paper profiles: released)."""
 
     encoder_dims: list[int] = param(factory=lambda: [2048, 1024, 512, 256], ge=1, min_len=1)
     decoder_dims: list[int] = param(factory=lambda: [512, 1024, 2048], ge=1)
     lr: float = param(1e-4, gt=0)
     weight_decay: float = param(0.01, ge=0)  # torch's AdamW default, kept by the released code
+    # ours: cosine per token | released: per channel down the batch, as the released train.py
+    loss: str = param("ours", choices=tuple(LOSSES))
     batch_size: int = param(256, ge=2)  # per rank; BatchNorm needs two
     epochs: int = param(100, ge=1)
     frames_per_scene: int = param(20, ge=0)  # random frames per scene (released: 20); 0 = all
@@ -120,8 +119,10 @@ def train_epoch(
     loader: TokenLoader,
     epoch: int,
     device: torch.device,
+    loss_name: str = "ours",
 ) -> float:
-    """One pass over this rank's training frames; the token-weighted mean loss over all ranks."""
+    """One pass over this rank's training frames with loss `loss_name` (`LOSSES`); the
+    token-weighted mean of the batch losses over all ranks."""
     model.train()
     loss_sum, count = torch.zeros((), dtype=torch.float64, device=device), 0
     for batch in loader.batches(epoch):
@@ -129,7 +130,7 @@ def train_epoch(
             continue
         tokens = batch.to(device, non_blocking=True).float()
         _, recon = model(tokens)
-        loss = reconstruction_loss(recon, tokens)
+        loss = LOSSES[loss_name](recon, tokens)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -142,28 +143,37 @@ def train_epoch(
 
 
 @torch.no_grad()
-def evaluate(model: Autoencoder, loader: TokenLoader, device: torch.device) -> dict[str, float]:
-    """Held-out loss, mean per-token cosine, and relative MSE = sum |x' - x|^2 / sum |x|^2."""
+def evaluate(
+    model: Autoencoder, loader: TokenLoader, device: torch.device, loss_name: str = "ours"
+) -> dict[str, float]:
+    """Held-out loss, mean per-token cosine, and relative MSE = sum |x' - x|^2 / sum |x|^2.
+    The loss is `loss_name`'s: `ours` the mean over tokens of the per-token loss, `released`
+    the mean over batches of each batch's loss, as the released code scores its test set."""
     model.eval()
-    sums = torch.zeros(5, dtype=torch.float64, device=device)  # loss, cosine, sq err, sq, n
+    per_token = loss_name == "ours"
+    sums = torch.zeros(6, dtype=torch.float64, device=device)  # loss, cos, sq err, sq, n, batches
     for batch in loader.batches():
         tokens = batch.to(device, non_blocking=True).float()
         recon = model.decode(model.encode(tokens))
         cosine = torch.nn.functional.cosine_similarity(recon, tokens, dim=-1)
         sq_err = (recon - tokens).square()
-        loss = sq_err.mean(dim=-1) + 1.0 - cosine  # per token; its mean is the training loss
+        if per_token:
+            loss = (sq_err.mean(dim=-1) + 1.0 - cosine).sum()  # its mean is the training loss
+        else:
+            loss = LOSSES[loss_name](recon, tokens)
         sums += torch.stack(
             [
-                loss.sum(),
+                loss,
                 cosine.sum(),
                 sq_err.sum(),
                 tokens.square().sum(),
                 tokens.new_tensor(len(tokens)),
+                tokens.new_tensor(1),
             ]
         ).double()
-    loss_sum, cosine_sum, sq_err_sum, sq_sum, n = sum_over_ranks(sums).tolist()
+    loss_sum, cosine_sum, sq_err_sum, sq_sum, n, batches = sum_over_ranks(sums).tolist()
     return {
-        "loss": loss_sum / n,
+        "loss": loss_sum / (n if per_token else batches),
         "cosine": cosine_sum / n,
         "relative_mse": sq_err_sum / max(sq_sum, 1e-30),
     }
@@ -200,7 +210,7 @@ def adopt_released(
             seed=params.seed, rank=rank, world_size=world, buffer_frames=params.buffer_frames,
             workers=params.read_workers,
         )  # fmt: skip
-        scores = evaluate(model.to(target), loader, target)
+        scores = evaluate(model.to(target), loader, target, params.loss)
         metrics = {
             "heldout_cosine": round(scores["cosine"], 6),
             "heldout_relative_mse": round(scores["relative_mse"], 6),
@@ -285,8 +295,9 @@ def run(
         best: tuple[dict[str, float], int, dict[str, torch.Tensor]] | None = None
         with _live(live_dir if rank == 0 else None) as live:
             for epoch in track(range(params.epochs), "training the autoencoder"):
-                train_loss = train_epoch(trained, optimizer, train_loader, epoch, target)
-                scores = evaluate(model, heldout_loader, target)
+                train_loss = train_epoch(trained, optimizer, train_loader, epoch, target,
+                                         params.loss)  # fmt: skip
+                scores = evaluate(model, heldout_loader, target, params.loss)
                 if best is None or scores["loss"] < best[0]["loss"]:
                     state = {k: v.detach().clone() for k, v in model.state_dict().items()}
                     best = (scores, epoch, state)

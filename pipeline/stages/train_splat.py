@@ -5,7 +5,8 @@ wrapping round) and target views (random, with replacement) from the scene's who
 pool (`view_sampler: released`, as the released code) or from its context views only
 (`fixed`), builds the Gaussians from the context, renders the targets and takes an Adam step
 on MSE + LPIPS + code MSE + (1 - cosine), with a one-cycle cosine schedule (Adam's beta1
-fixed at 0.9 unless `cycle_momentum`) and gradient clipping. The draw is a function of
+fixed at 0.9 unless `cycle_momentum`) over `schedule_steps` (null: `steps`), stopping after
+`steps`, and gradient clipping. The draw is a function of
 (seed, step, rank), so a run resumed from a checkpoint repeats an uninterrupted one exactly.
 
 Writes `<out>/model.safetensors` + `config.json`; checkpoints (model, Adam state, schedule)
@@ -68,9 +69,13 @@ class NonFiniteLoss(RuntimeError):
 
 @dataclasses.dataclass
 class TrainSplatParams:
-    """`train_splat` section of params.yaml; the defaults are the paper's."""
+    """`train_splat` section of params.yaml; the defaults are the paper's, but for the length:
+    the released config's whole schedule (the paper profiles stop at 44,700 steps of it)."""
 
-    steps: int = param(300_001, ge=1)  # released max_steps; the tested checkpoint is ~45k
+    steps: int = param(300_001, ge=1)  # where training stops (released max_steps)
+    # The one-cycle schedule's length; null = `steps`. Paper: 300001, stopped at `steps` 44700
+    # (the released checkpoint is step 44,700 of the released 300,001-step schedule).
+    schedule_steps: int | None = param(None, ge=1)
     context_views: int = param(100, ge=1)
     target_views: int = param(100, ge=1)
     view_sampler: str = param("released", choices=VIEW_SAMPLERS)  # draw from the pool | context
@@ -95,9 +100,19 @@ class TrainSplatParams:
                 values = getattr(self, name)
                 setattr(self, name, from_mapping(kind, values, "train_splat params", f"{name}."))
 
+    @property
+    def schedule_length(self) -> int:
+        """Steps of the one-cycle schedule: `schedule_steps`, or `steps` when that is null."""
+        return self.steps if self.schedule_steps is None else self.schedule_steps
+
     def relations(self) -> list[tuple[bool, str]]:
-        warmup = self.pct_start * (self.steps + 1)
-        return [(warmup > 1, f"pct_start * (steps + 1) must exceed 1, not {warmup:g}")]
+        length = "steps" if self.schedule_steps is None else "schedule_steps"
+        warmup = self.pct_start * (self.schedule_length + 1)
+        return [
+            (warmup > 1, f"pct_start * ({length} + 1) must exceed 1, not {warmup:g}"),
+            (self.schedule_length >= self.steps,
+             f"schedule_steps must be >= steps ({self.steps}), not {self.schedule_steps}"),
+        ]  # fmt: skip
 
 
 def code_identity() -> list[tuple[str, str]]:
@@ -121,10 +136,13 @@ def check_intact(scenes: list[SceneStore]) -> None:
 
 def run_fingerprint(params: TrainSplatParams, scenes: list[SceneStore]) -> str:
     """What a checkpoint must match to be resumed: params that change training, the data (each
-    store's stamp, or its content hash when unstamped) and the code."""
+    store's stamp, or its content hash when unstamped) and the code. `schedule_steps` counts
+    only when set, so a null one keeps the fingerprints (and checkpoints) made before it."""
     values = dataclasses.asdict(params)
     for name in ("checkpoint_every", "keep_checkpoints", "eval_targets", "threads"):
         values.pop(name)
+    if params.schedule_steps is None:
+        values.pop("schedule_steps")
     data = [(s.scene_id, s.n_frames, s.code_dim, s.context.tolist(), identity(s.views_path),
              identity(s.targets_path)) for s in scenes]  # fmt: skip
     return fingerprint(values, data, code_identity())
@@ -204,11 +222,12 @@ def _summary(history: list[dict[str, float]]) -> dict[str, float]:
 def make_optimizer(
     model: torch.nn.Module, params: TrainSplatParams
 ) -> tuple[torch.optim.Adam, torch.optim.lr_scheduler.OneCycleLR]:
-    """Adam at `lr` with a one-cycle cosine schedule over steps + 1 (as released); Adam's beta1
-    cycles only with `cycle_momentum` (torch's default, which the released code turns off)."""
+    """Adam at `lr` with a one-cycle cosine schedule over schedule_length + 1 (as released:
+    max_steps + 1) with torch's div factors (25, 1e4, as released); Adam's beta1 cycles only
+    with `cycle_momentum` (torch's default, which the released code turns off)."""
     optimizer = torch.optim.Adam(model.parameters(), lr=params.lr)
     scheduler = torch.optim.lr_scheduler.OneCycleLR(
-        optimizer, params.lr, total_steps=params.steps + 1, pct_start=params.pct_start,
+        optimizer, params.lr, total_steps=params.schedule_length + 1, pct_start=params.pct_start,
         anneal_strategy="cos", cycle_momentum=params.cycle_momentum,
     )  # fmt: skip
     return optimizer, scheduler
@@ -225,7 +244,8 @@ def adopt_released(
     device: str,
 ) -> dict[str, Any]:
     """The released 3D model at `path` in place of a trained one: scored as the end of training
-    scores (one dvclive step), written as train-splat writes; `steps` and `model` unused."""
+    scores (one dvclive step), written as train-splat writes; `steps`, `schedule_steps` and
+    `model` unused."""
     model = load_released_splat(path, **dataclasses.asdict(shapes))
     code_dim = scenes[0].code_dim
     if model.cfg.code_dim != code_dim:
@@ -351,6 +371,7 @@ def run(
         final = evaluate(model, loss_fn, scenes, params, target)
         metrics: dict[str, Any] = {
             "steps": params.steps,
+            **({"schedule_steps": params.schedule_steps} if params.schedule_steps else {}),
             "resumed_from": start,
             **(_summary(history) if history else {}),
             **{f"eval_{k}": v for k, v in final.items()},

@@ -183,6 +183,15 @@ def test_evaluate_and_ablate_check_the_sampler_too(workdir: Path):
         ("loss:\n    lpips: -0.1", "loss.lpips must be a number >= 0, not -0.1"),
         ("lpips_net: squeeze", 'lpips_net must be one of alex, vgg, not "squeeze"'),
         ("steps: 10\n  pct_start: 0.05", "pct_start * (steps + 1) must exceed 1, not 0.55"),
+        (
+            "steps: 10\n  schedule_steps: 10\n  pct_start: 0.05",
+            "pct_start * (schedule_steps + 1) must exceed 1, not 0.55",
+        ),
+        (
+            "steps: 10\n  schedule_steps: 5\n  pct_start: 0.5",
+            "schedule_steps must be >= steps (10), not 5",
+        ),
+        ("schedule_steps: 0", "schedule_steps must be an integer or null >= 1, not 0"),
         ("lr: .nan", "lr must be a number > 0, not NaN"),
     ],
 )
@@ -213,6 +222,7 @@ DATASETS = "datasets must be a list of strings, each one of scanqa, sqa3d, msqa,
             "heldout_fraction: 1",
             "heldout_fraction must be a number > 0 and < 1, not 1",
         ),
+        (TRAIN_AE, "train_ae", "loss: paper", 'loss must be one of ours, released, not "paper"'),
         (ANSWER, "answer", "datasets: [scanqa, x]", f'{DATASETS} 1 item(s), not ["scanqa", "x"]'),
         (ANSWER, "answer", "datasets: []", f"{DATASETS} 1 item(s), not []"),
         (

@@ -1,8 +1,10 @@
-"""The train-splat stage: overfitting one scene, exact resume, the non-finite stop, DDP."""
+"""The train-splat stage: overfitting one scene, exact resume, the non-finite stop, DDP, the
+schedule (stopping at `steps` of a `schedule_steps` one-cycle)."""
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -11,6 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 from freesplat.wall import tiny_params, write_scene
+from profile_sections import load_sections
 from released_weights import lightning_checkpoint, rule_state, small_encoder_keys
 from safetensors.torch import load_file
 
@@ -18,6 +21,9 @@ from pipeline.artifacts.released import ImportCheckpointParams
 from pipeline.core.errors import InputError
 from pipeline.freesplat.checkpoint import checkpoints
 from pipeline.stages import train_splat
+from pipeline.stages.train_splat import make_optimizer
+
+PAPER = Path(__file__).resolve().parents[2] / "profiles" / "paper.yaml"
 
 
 def train(tmp: Path, scene: tuple[Path, Path], params, name: str = "run") -> dict:
@@ -152,3 +158,71 @@ def test_train_splat_adopts_a_released_checkpoint(tmp_path):
         train_splat.run(params, *scene, tmp_path / "m16", tmp_path / "ckpt16",
                         released=(tmp_path / "c16.ckpt", shapes), device="cpu")  # fmt: skip
     assert not (tmp_path / "m16").exists()
+
+
+def one_cycle(
+    max_lr: float, total_steps: int, pct_start: float
+) -> torch.optim.lr_scheduler.OneCycleLR:
+    """torch's OneCycleLR as the released `configure_optimizers` makes it (cosine, no momentum
+    cycling), with torch's defaults it relies on spelled out: div factors 25 and 1e4, two phases."""
+    optimizer = torch.optim.Adam([torch.nn.Parameter(torch.zeros(1))], lr=max_lr)
+    return torch.optim.lr_scheduler.OneCycleLR(
+        optimizer, max_lr=max_lr, total_steps=total_steps, pct_start=pct_start,
+        anneal_strategy="cos", cycle_momentum=False, div_factor=25.0, final_div_factor=1e4,
+        three_phase=False,
+    )  # fmt: skip
+
+
+def learning_rates(scheduler: torch.optim.lr_scheduler.LRScheduler, steps: int) -> list[float]:
+    """The learning rate of each of the first `steps` steps, then the one after the last."""
+    scheduler.optimizer.step()  # no gradients, so nothing moves; torch wants it before a step
+    rates = []
+    for _ in range(steps):
+        rates.append(scheduler.get_last_lr()[0])
+        scheduler.step()
+    return [*rates, scheduler.get_last_lr()[0]]
+
+
+def test_the_paper_profile_stops_at_44700_of_the_released_300001_step_schedule():
+    params = load_sections(PAPER)["train_splat"]
+    assert (params.steps, params.schedule_steps, params.lr) == (44_700, 300_001, 1e-4)
+    _, ours = make_optimizer(torch.nn.Linear(2, 2), params)
+    released = one_cycle(1e-4, 300_001 + 1, 0.001)  # the released code: trainer.max_steps + 1
+    rates = learning_rates(ours, params.steps)
+    assert rates == learning_rates(released, params.steps)
+    # By hand: the peak is at step 0.001 * 300002 - 1, then a half cosine from 1e-4 down to
+    # 1e-4 / 25 / 1e4 at step 300001.
+    peak, last, low = 0.001 * 300_002 - 1, 300_001, 1e-4 / 25 / 1e4
+    for step in (300, 1_000, 44_699, 44_700):
+        pct = (step - peak) / (last - peak)
+        assert rates[step] == pytest.approx(low + (1e-4 - low) * (1 + math.cos(math.pi * pct)) / 2)
+    assert rates[0] == pytest.approx(1e-4 / 25) and max(rates) == pytest.approx(1e-4)
+    assert rates[-1] == pytest.approx(0.9468e-4, abs=1e-8)  # still near the peak when it stops
+
+
+def test_training_stops_at_steps_of_a_longer_schedule(tmp_path):
+    threads = torch.get_num_threads()
+    params = tiny_params(steps=3, schedule_steps=40, pct_start=0.1, checkpoint_every=2, threads=1)
+    try:
+        metrics = train(tmp_path, write_scene(tmp_path, frames=4), params)
+    finally:
+        torch.set_num_threads(threads)
+    assert (metrics["steps"], metrics["schedule_steps"]) == (3, 40)
+    ckpt = tmp_path / "run" / "ckpt"
+    assert [p.name for p in checkpoints(ckpt)] == ["step-00000002", "step-00000003"]
+    scheduler = json.loads((ckpt / "step-00000003" / "state.json").read_text())["scheduler"]
+    assert (scheduler["total_steps"], scheduler["last_epoch"]) == (41, 3)
+    lr = tmp_path / "run" / "live" / "plots" / "metrics" / "train" / "lr.tsv"
+    logged = [float(row.split("\t")[-1]) for row in lr.read_text().splitlines()[1:]]
+    # train/lr is logged after each step's scheduler step: the rate of the next step
+    assert logged == pytest.approx(learning_rates(one_cycle(params.lr, 41, 0.1), 3)[1:])
+
+
+def test_the_fingerprint_has_schedule_steps_only_when_it_is_set(monkeypatch):
+    seen: list[dict] = []
+    monkeypatch.setattr(train_splat, "fingerprint", lambda values, *_: seen.append(values))
+    for schedule_steps in (None, 300):
+        train_splat.run_fingerprint(tiny_params(schedule_steps=schedule_steps), [])
+    unset, set_ = seen
+    assert "schedule_steps" not in unset and set_.pop("schedule_steps") == 300
+    assert set_ == unset
