@@ -292,6 +292,7 @@ def train_splat_command(
     """Train the feed-forward splat model with a language head; resumable; DDP under torchrun
     (or adopt the released one, when `released.splattalk_ckpt` names it)."""
     from pipeline.artifacts.released import ImportCheckpointParams, ReleasedParams
+    from pipeline.artifacts.user_data import SceneSelection
     from pipeline.core.params import load_section
     from pipeline.stages import train_splat
 
@@ -299,9 +300,10 @@ def train_splat_command(
     path = load_section(ReleasedParams, "released", params_file).splattalk
     shapes = load_section(ImportCheckpointParams, "import_checkpoint", params_file)
     released = None if path is None else (path, shapes)
+    skip = load_section(SceneSelection, "scenes", params_file).missing == "skip"
     try:
         train_splat.run(params, views, targets, out, checkpoints, metrics, live, device=device,
-                        released=released)  # fmt: skip
+                        released=released, skip_missing=skip)  # fmt: skip
     except train_splat.NonFiniteLoss as err:
         typer.echo(str(err), err=True)
         raise typer.Exit(1) from err
@@ -530,6 +532,12 @@ def evaluate_command(
     tables: Annotated[Path, typer.Option(help="the Markdown tables file")] = Path(
         "reports/tables.md"
     ),
+    splat: Annotated[Path, typer.Option(help="the 3D model (its train_scenes.txt)")] = Path(
+        "data/splat"
+    ),
+    lora: Annotated[Path, typer.Option(help="the LoRA folder (its train_scenes.txt)")] = Path(
+        "data/lora"
+    ),
     params_file: ParamsOption = DEFAULT_PARAMS,
     device: DeviceOption = "auto",
 ) -> None:
@@ -561,6 +569,7 @@ def evaluate_command(
         tables,
         device=device,
         blind=answer_params.blind,
+        models={"3D model": splat, "LoRA": lora},
     )
 
 

@@ -247,6 +247,8 @@ def run(
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """Queue and run the grid (unless `report_only`), then write the tables and the chart."""
     distinct_outputs(markdown_out, chart_out)
+    TABLES.check(Path(markdown_out))  # before any experiment: a path not ours fails at once
+    CHART.check(Path(chart_out))
     timer = StageTimer("ablate", "experiments")
     grid = variants(params)
     if not (Path(repo) / ".git").exists() or not (Path(repo) / "dvc.yaml").is_file():

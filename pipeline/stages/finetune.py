@@ -57,6 +57,7 @@ def run(
     """
     check(params, "lora params")
     check(answer, "answer params")
+    either(ADAPTER_FOLDER, DISABLED).check(Path(out))  # before training: not ours fails at once
     if not params.enabled:
         write_disabled(out, ADAPTER_FOLDER)
         console.print("finetune: lora.enabled is false, nothing to train", highlight=False)

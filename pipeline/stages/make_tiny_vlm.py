@@ -86,6 +86,7 @@ def run(
     """Train the tokenizer on `corpus`, build the model, save both to `out` atomically; with
     `enabled: false`, check the model directories of `params_file` and write the marker."""
     check(params, "make_tiny_vlm params")
+    either(MODEL_FOLDER, DISABLED).check(Path(out))  # before building: a path not ours fails
     if not params.enabled:
         models = check_model_dirs(params_file)
         write_disabled(out, MODEL_FOLDER)

@@ -149,6 +149,8 @@ def run(params: PretrainTinyVLMParams, widths: TinyVLMParams, synth: SynthParams
     """Render, build, train, evaluate; write the model to `out` and metrics to `metrics`."""
     check(params, "pretrain_tiny_vlm params")
     distinct_outputs(out, metrics)
+    MODEL_FOLDER.check(Path(out))  # before training: a path that is not ours fails at once
+    PRETRAIN_METRICS.check(Path(metrics))
     check(widths, "make_tiny_vlm params")
     if params.vision_layers_trained > widths.vision_layers:
         raise InputError("pretrain_tiny_vlm params", f"vision_layers_trained "

@@ -26,18 +26,36 @@ from torch.nn.parallel import DistributedDataParallel
 
 from pipeline.artifacts.scannet import read_split
 from pipeline.artifacts.tokens import TokenStore, open_token_stores, scene_id, token_source
+from pipeline.artifacts.user_data import keep_present
 from pipeline.autoencoder.batches import TokenLoader, count_tokens
-from pipeline.autoencoder.model import LOSSES, Autoencoder, AutoencoderConfig, save_autoencoder
+from pipeline.autoencoder.model import (
+    CONFIG,
+    CONFIG_FILE,
+    LOSSES,
+    WEIGHTS,
+    Autoencoder,
+    AutoencoderConfig,
+    save_autoencoder,
+)
 from pipeline.autoencoder.released import load_released_autoencoder
 from pipeline.core.atomic import atomic_path
 from pipeline.core.distributed import process_group, sum_over_ranks
 from pipeline.core.errors import InputError
-from pipeline.core.ownership import distinct_outputs, json_with
+from pipeline.core.ownership import SAFETENSORS, distinct_outputs, json_with
 from pipeline.core.params import check, param, seed_param
 from pipeline.core.progress import StageTimer, console, track
 from pipeline.core.torch_setup import seed_everything, set_torch_threads
 
 AE_METRICS = json_with("autoencoder metrics", "heldout_by")
+
+
+def check_ae_outputs(out: Path) -> None:
+    """A one-line error unless `out` may take train-ae's files: a folder (new or not) whose
+    weights, config and metrics files, where present, are train-ae's."""
+    if out.exists() and not out.is_dir():
+        raise InputError(out, "is a file, not a folder for the autoencoder; it is left as it is")
+    for name, kind in ((WEIGHTS, SAFETENSORS), (CONFIG, CONFIG_FILE), (METRICS, AE_METRICS)):
+        kind.check(out / name)
 
 METRICS = "metrics.json"
 
@@ -254,15 +272,12 @@ def run(
     """
     check(params, "train_ae params")
     distinct_outputs(out, live_dir)
+    check_ae_outputs(Path(out))  # before training: a path that is not ours fails at once
     set_torch_threads(params.threads)
     timer = StageTimer("train-ae", "tokens")
     scene_ids = read_split(split_file) if split_file is not None else None
     if scene_ids is not None and skip_missing:
-        present = [s for s in scene_ids if (Path(tokens_dir) / f"{s}.zarr").is_dir()]
-        if len(present) < len(scene_ids):
-            console.print(f"train-ae: {len(scene_ids) - len(present)} scene(s) of {split_file} "
-                          "have no token store, left out (scenes.missing: skip)", highlight=False)
-        scene_ids = present or scene_ids  # none present: the reader's error names them
+        scene_ids = keep_present(scene_ids, Path(tokens_dir), split_file, "train-ae")
     stores = open_token_stores(Path(tokens_dir), scene_ids, where=split_file)
     split = split_tokens(stores, params)
     if released is not None:

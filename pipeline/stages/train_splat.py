@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import dataclasses
+import hashlib
 import json
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,9 @@ from torch.nn.parallel import DistributedDataParallel
 import splatcore
 from pipeline import freesplat
 from pipeline.artifacts.released import ImportCheckpointParams
+from pipeline.artifacts.scene_lists import read_scene_list
+from pipeline.artifacts.trained_scenes import write_trained_scenes
+from pipeline.artifacts.user_data import keep_present
 from pipeline.core import integrity
 from pipeline.core.atomic import atomic_path
 from pipeline.core.distributed import mean_over_ranks, process_group
@@ -78,10 +82,11 @@ class TrainSplatParams:
     schedule_steps: int | None = param(None, ge=1)
     context_views: int = param(100, ge=1)
     target_views: int = param(100, ge=1)
-    view_sampler: str = param("released", choices=VIEW_SAMPLERS)  # draw from the pool | context
+    # draw from the pool (as released) | context
+    view_sampler: str = param("released", choices=VIEW_SAMPLERS, released="released")
     lr: float = param(1e-4, gt=0)
     pct_start: float = param(0.001, gt=0, le=1)  # one-cycle warm-up fraction
-    cycle_momentum: bool = False  # OneCycleLR cycles Adam's beta1 (0.95-0.85); released: off
+    cycle_momentum: bool = param(False, released=False)  # OneCycleLR cycles Adam's beta1
     grad_clip: float = param(0.01, gt=0)  # max gradient norm, as released
     lpips_net: str = param("vgg", choices=tuple(BACKBONE_WEIGHTS))  # real weights if in TORCH_HOME
     loss: LossWeights = dataclasses.field(default_factory=LossWeights)
@@ -91,6 +96,9 @@ class TrainSplatParams:
     eval_targets: int = param(4, ge=0)  # rendered views per scene in the final evaluation
     threads: int = param(0, ge=0)  # torch intra-op threads, 0 = torch's default; demo: 1
     seed: int = seed_param()
+    # The scenes to train on: a ScanNet split file (.txt) or a ScanQA question file (.json);
+    # null = every views store that has targets. The DAG needs it set (it is a dependency).
+    scene_list: str | None = None
 
     def __post_init__(self) -> None:
         """Nested sections given as mappings in Python (params files are built by
@@ -121,6 +129,30 @@ def code_identity() -> list[tuple[str, str]]:
     roots = [Path(__file__), Path(freesplat.__file__).parent, Path(splatcore.__file__).parent]
     files = sorted(f for root in roots for f in ([root] if root.is_file() else root.glob("*.py")))
     return [(f.name, file_sha256(f)) for f in files]
+
+
+def training_scenes(
+    params: TrainSplatParams, views_dir: Path, targets_dir: Path, skip_missing: bool
+) -> list[SceneStore]:
+    """The scenes of `params.scene_list` (all with a views store when it is null), opened,
+    with one line saying how many and a hash of their ids."""
+    only, listing = None, None
+    if params.scene_list is not None:
+        listing = Path(params.scene_list)
+        only = read_scene_list(listing)
+        if skip_missing:
+            only = keep_present(only, views_dir, listing, "train-splat")
+    scenes = open_scenes(views_dir, targets_dir, only, where=listing)
+    console.print(f"train-splat: training on {len(scenes)} scene(s) of "
+                  f"{listing or views_dir} (ids sha256 {scene_ids_sha256(scenes)[:12]})",
+                  highlight=False)  # fmt: skip
+    return scenes
+
+
+def scene_ids_sha256(scenes: list[SceneStore]) -> str:
+    """SHA-256 of the sorted scene ids, one a line: which scenes a model was trained on."""
+    return hashlib.sha256("".join(f"{s}\n" for s in sorted(x.scene_id for x in scenes)).encode()
+                          ).hexdigest()  # fmt: skip
 
 
 def check_intact(scenes: list[SceneStore]) -> None:
@@ -289,13 +321,19 @@ def run(
     live_dir: Path | None = None,
     device: str = "auto",
     released: tuple[Path, ImportCheckpointParams] | None = None,
+    skip_missing: bool = False,
 ) -> dict[str, Any]:
-    """Train on every scene under `views_dir` that has targets, or adopt `released` (the
-    checkpoint and its import params; `adopt_released`); returns the metrics."""
+    """Train on the scenes of `params.scene_list` (every scene under `views_dir`, when null;
+    with `skip_missing`, listed scenes without a views store are left out and counted), or
+    adopt `released` (the checkpoint and its import params; `adopt_released`); returns the
+    metrics. The model folder records the scenes trained on (`train_scenes.txt`)."""
     check(params, "train_splat params")
     distinct_outputs(out, checkpoints_dir, metrics_path, live_dir)
+    MODEL_FOLDER.check(Path(out))  # before training: a path that is not ours fails at once
+    if metrics_path is not None:
+        TRAIN_METRICS.check(Path(metrics_path))
     set_torch_threads(params.threads)
-    scenes = open_scenes(Path(views_dir), Path(targets_dir))
+    scenes = training_scenes(params, Path(views_dir), Path(targets_dir), skip_missing)
     if params.loss.depth > 0:
         for s in scenes:
             if s.depth is None:
@@ -378,10 +416,13 @@ def run(
             **({"eval_abs_rel_start": abs_rel_start["abs_rel"]} if abs_rel_start else {}),
             "lpips_backbone": "real" if loss_fn.lpips_real else "random (pnet_rand)",
             "world_size": world,
+            "train_scenes": len(scenes),
+            "train_scenes_sha256": scene_ids_sha256(scenes),
         }
         if rank == 0:
             with atomic_path(Path(out), MODEL_FOLDER) as tmp:
                 save_model(model, tmp)
+                write_trained_scenes(tmp, [s.scene_id for s in scenes])
             if metrics_path is not None:
                 with atomic_path(Path(metrics_path), TRAIN_METRICS) as tmp:
                     tmp.write_text(json.dumps(metrics, indent=2) + "\n")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -319,3 +320,56 @@ def test_a_store_with_a_flipped_chunk_or_no_manifest_is_not_done(tmp_path: Path)
     del group.attrs[integrity.MANIFEST_KEY]
     assert "no manifest" in damage(store) and not is_done(store, "abc")
 
+
+
+def params_copy(tmp_path: Path) -> Path:
+    """The demo's params file (every section), beside the tree the test compares."""
+    path = tmp_path.parent / f"{tmp_path.name}-params.yaml"
+    shutil.copy(Path(__file__).parents[2] / "params.yaml", path)
+    return path
+
+
+# Each command that writes, its output options pointed at `{mine}` (a folder of the user's,
+# with a file in it) or `{note}` (a file of the user's): refused before any input is read.
+WRITERS = {
+    "synth": ["--out", "{mine}"],
+    "make-tiny-vlm": ["--corpus", "{absent}", "--out", "{mine}"],
+    "pretrain-tiny-vlm": ["--out", "{mine}", "--metrics", "{other}/m.json"],
+    "pretrain-tiny-vlm metrics": ["--out", "{other}/vlm", "--metrics", "{note}"],
+    "train-ae": ["--tokens", "{absent}", "--out", "{note}", "--live", "{other}/live"],
+    "train-ae config": ["--tokens", "{absent}", "--out", "{mine_config}", "--live", "{other}/l"],
+    "train-splat": ["--views", "{absent}", "--targets", "{absent}", "--out", "{mine}",
+                    "--checkpoints", "{other}/c", "--metrics", "{other}/m.json",
+                    "--live", "{other}/live"],
+    "train-splat metrics": ["--views", "{absent}", "--targets", "{absent}", "--out",
+                            "{other}/s", "--checkpoints", "{other}/c", "--metrics", "{note}",
+                            "--live", "{other}/live"],
+    "finetune": ["--qa", "{absent}", "--out", "{mine}"],
+    "evaluate": ["--qa", "{absent}", "--metrics", "{mine}", "--tables", "{other}/t.md"],
+    "evaluate tables": ["--qa", "{absent}", "--metrics", "{other}/m", "--tables", "{note}"],
+    "ablate": ["--repo", "{absent}", "--markdown", "{note}", "--chart", "{other}/c.png"],
+    "ablate chart": ["--repo", "{absent}", "--markdown", "{other}/a.md", "--chart", "{note}"],
+    "profile": ["demo", "--params", "{mine}"],
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", sorted(WRITERS))
+def test_no_command_replaces_what_the_user_made(tmp_path: Path, case: str):
+    tree = tmp_path / "tree"
+    mine = users_folder(tree / "mine")
+    mine_config = users_folder(tree / "mine_config")
+    (mine_config / "config.json").write_text('{"my": "settings"}\n')
+    note = tree / "note.json"
+    note.write_text('{"my": "notes"}\n')
+    other = tmp_path / "other"
+    values = {"mine": mine, "mine_config": mine_config, "note": note, "other": other,
+              "absent": tmp_path / "absent"}  # fmt: skip
+    command, *_ = case.split()
+    args = [command, *(a.format(**values) for a in WRITERS[case])]
+    if command != "profile":
+        args += ["--params", str(params_copy(tmp_path))]
+    before = digest(tree)
+    line = error_line(args)
+    assert "made by splattalk is there; it is left as it is" in line or "is a f" in line, line
+    assert digest(tree) == before
+    assert not other.exists() or not any(other.rglob("*"))

@@ -16,6 +16,7 @@ import zarr
 
 from pipeline.artifacts.views import Views, write_views
 from pipeline.artifacts.zarr_groups import create_array
+from pipeline.core.fingerprint import stamp_store
 
 WALL_Z = 3.0
 FRAME_W, FRAME_H = 40, 32  # the full frame; the splat image is its centre 32 x 32
@@ -98,6 +99,8 @@ def write_scene(
     codes = np.stack(codes).astype(np.float16)  # chunked by frame, as encode-targets writes
     create_array(group, "codes", codes.shape, codes.dtype, (1, *codes.shape[1:]))[...] = codes
     create_array(group, "frame_ids", views.frame_ids.shape, "int64")[...] = views.frame_ids
+    for store in (root / "views" / f"{name}.zarr", root / "targets" / f"{name}.zarr"):
+        stamp_store(store, f"wall {name}")  # finished, as the stages leave their stores
     return root / "views", root / "targets"
 
 
