@@ -85,7 +85,7 @@ def test_dvc_repro_runs_the_dag_then_is_up_to_date(clone: Path):
     assert "LLM-Match.Overall" in metrics and "CIDEr" in metrics, metrics
     tables = (clone / "reports" / "tables.md").read_text()
     assert "## Table 1: ScanQA and SQA3D" in tables and "## Table 2: MSR3D" in tables
-    assert "**this run**: entropy, 2 blocks, zero-shot" in tables
+    assert "**this run**: entropy, 2 blocks, zero-shot" in tables and "smoke test" in tables
     start = time.perf_counter()
     out = sh(["dvc", "repro"], clone)
     seconds = time.perf_counter() - start

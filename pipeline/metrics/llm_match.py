@@ -3,8 +3,10 @@
 The judge is any callable prompt -> reply (`pipeline.metrics.judge.load_judge` builds one from
 a model). It gets the fixed grading prompt `judge_prompt.txt` filled with the question, the
 answer and the ground truth; the first integer 1-5 in its reply is the mark s, worth
-(s - 1) x 25 (1 -> 0 ... 5 -> 100). A reply without one is a parse failure, counted and marked 1.
-Scores are averaged per merged MSQA column and overall (count-weighted), as MSR3D's tables.
+(s - 1) x 25 (1 -> 0 ... 5 -> 100). A reply without one is a parse failure: it is left out of
+the means (a score of 0 would be a mark the judge never gave) and counted in `parse_failures` and,
+per column, in `unscored`. Scores are averaged per merged MSQA column and overall (count-weighted),
+as MSR3D's tables; a mean over no scored item is None.
 """
 
 from __future__ import annotations
@@ -35,8 +37,6 @@ CATEGORY_COLUMN = {
     "affordance": "Others",
     "room type": "Others",
 }
-FAILED_MARK = 1  # a reply with no integer 1-5 is marked as wrong
-
 Judge = Callable[[str], str]
 
 
@@ -83,31 +83,36 @@ def mark_score(mark: int) -> float:
     return (mark - 1) * 25.0
 
 
-def aggregate(columns: Sequence[str], scores: Sequence[float]) -> dict[str, float | None]:
-    """Mean score per merged column (None where it has no item) and `Overall` over all items."""
-    means: dict[str, float | None] = {}
-    for column in COLUMNS:
-        values = [s for c, s in zip(columns, scores, strict=True) if c == column]
-        means[column] = sum(values) / len(values) if values else None
-    means["Overall"] = sum(scores) / len(scores) if scores else None
-    return means
+def _mean(values: Sequence[float]) -> float | None:
+    return sum(values) / len(values) if values else None
+
+
+def aggregate(
+    columns: Sequence[str], scores: Sequence[float | None]
+) -> dict[str, float | None]:
+    """Mean score per merged column and `Overall` over all items, each over the scored items
+    only (None = unscored, left out); None where no item is scored."""
+    pairs = [(c, s) for c, s in zip(columns, scores, strict=True) if s is not None]
+    means = {column: _mean([s for c, s in pairs if c == column]) for column in COLUMNS}
+    return means | {"Overall": _mean([s for _, s in pairs])}
 
 
 def llm_match(items: Sequence[Item], judge: Judge) -> dict:
-    """Grade every item with `judge`; the merged-column means, counts and parse failures."""
-    columns, scores, failures = [], [], 0
+    """Grade every item with `judge`; the merged-column means over the scored items, the items
+    per column, the unscored ones per column and in all (`parse_failures`)."""
+    columns: list[str] = []
+    scores: list[float | None] = []
     for item in track(items, "LLM-Match"):
         column = column_of(item.type)
         if column is None:
             raise ValueError(f"type {item.type!r} is none of MSQA's nine categories")
         mark = parse_mark(judge(judge_prompt(item.question, item.answer, item.ground_truth)))
-        if mark is None:
-            failures += 1
-            mark = FAILED_MARK
         columns.append(column)
-        scores.append(mark_score(mark))
+        scores.append(None if mark is None else mark_score(mark))
+    unscored = [c for c, s in zip(columns, scores, strict=True) if s is None]
     return {
         "LLM-Match": aggregate(columns, scores),
         "counts": {column: columns.count(column) for column in COLUMNS},
-        "parse_failures": failures,
+        "unscored": {column: unscored.count(column) for column in COLUMNS},
+        "parse_failures": len(unscored),
     }

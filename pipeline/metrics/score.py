@@ -169,7 +169,8 @@ def summary(metrics: dict[str, Any]) -> str:
     """The headline numbers for the stage's closing line."""
     if metrics["dataset"] == "msqa":
         overall = metrics["LLM-Match"]["Overall"]
-        parts = [f"LLM-Match {overall:.2f}", f"{metrics['parse_failures']} unparsed marks"]
+        shown = "n/a" if overall is None else f"{overall:.2f}"
+        parts = [f"LLM-Match {shown}", f"{metrics['parse_failures']} unparsed marks (left out)"]
     else:
         parts = [
             f"{key} {metrics[key]:.2f}"

@@ -4,12 +4,13 @@ For each dataset of the answer stage (the `answer` section's benchmarks),
 `data/answers/<dataset>.jsonl` is scored against the dataset's own annotation file in
 `data/qa` (ScanQA's file, SQA3D's annotation file, MSQA's file) with the `score` params, into
 `reports/metrics/<dataset>.json` (DVC metrics). `reports/tables.md` then shows them in the
-layout of the paper's Table 1 (ScanQA + SQA3D) and Table 2 (MSR3D), beside the paper's
-published rows (`pipeline.metrics.tables`).
+layout of the paper's Table 1 (ScanQA + SQA3D) and Table 2 (MSR3D), above the paper's
+published rows in tables of their own (`pipeline.metrics.tables`).
 
 Each metrics file also records `visual_blocks`: the mean number of 729-token blocks the LLM
 saw per scene (from `data/selected`), which can be fewer than `n_blocks` asks for on small
-scenes; the ablation tables read it.
+scenes; the ablation tables read it. `synthetic_scenes` counts the demo's procedural rooms
+among the answered scenes: the tables label such a run a smoke test.
 """
 
 from __future__ import annotations
@@ -112,7 +113,11 @@ def run(
             judge=judge if dataset == "msqa" else None,
             judge_name=params.judge,
         )
-        results[name] = metrics | {"visual_blocks": blocks, "trained_on_evaluated_scenes": trained}
+        results[name] = metrics | {
+            "visual_blocks": blocks,
+            "trained_on_evaluated_scenes": trained,
+            "synthetic_scenes": sum(map(tables.is_synthetic, scenes)),
+        }
         console.print(f"evaluate: {name}: {score.summary(metrics)}", highlight=False)
     with atomic_path(metrics_out, METRICS_FOLDER) as tmp:
         tmp.mkdir()

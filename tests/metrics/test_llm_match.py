@@ -67,6 +67,14 @@ def test_a_fake_judge_replaying_the_real_marks_gives_75(fixtures: Path):
     assert result["parse_failures"] == 0
 
 
+def test_a_judge_that_never_gives_a_mark_leaves_every_mean_unset():
+    items = [llm_match.Item("q?", "a", "t", "counting"), llm_match.Item("q?", "a", "t", "refer")]
+    result = llm_match.llm_match(items, lambda _: "I cannot grade this.")
+    assert result["LLM-Match"] == dict.fromkeys((*llm_match.COLUMNS, "Overall"), None)
+    assert result["parse_failures"] == 2
+    assert result["unscored"] == dict.fromkeys(llm_match.COLUMNS, 0) | {"Counting": 1, "Spatial": 1}
+
+
 def test_the_prompt_holds_the_three_texts_once_and_leaves_braces_alone():
     template = llm_match.prompt_template()
     for name in llm_match.PLACEHOLDERS:
@@ -129,10 +137,10 @@ def test_msqa_aggregation_per_merged_column_and_weighted_overall(tmp_path: Path)
         "Counting": 50.0,  # (100 + 0) / 2
         "Existence": 75.0,
         "Attributes": 62.5,  # attribute 100, description 25
-        "Spatial": 25.0,  # spatial 50, refer unparsed -> mark 1 -> 0
+        "Spatial": 50.0,  # spatial 50; refer unparsed: left out, not scored 0
         "Navigation": 75.0,
         "Others": 50.0,  # affordance 0, room type 100
-        "Overall": 52.5,  # the mean of all ten items, not of the six columns (56.25)
+        "Overall": 525 / 9,  # the mean of the nine scored items, not of the six columns
     }
     assert metrics["counts"] == {
         "Counting": 2,
@@ -143,6 +151,7 @@ def test_msqa_aggregation_per_merged_column_and_weighted_overall(tmp_path: Path)
         "Others": 2,
     }
     assert metrics["parse_failures"] == 1
+    assert metrics["unscored"] == dict.fromkeys(llm_match.COLUMNS, 0) | {"Spatial": 1}
     assert metrics["n"] == 10 and metrics["protocol"] == "llm-match" and metrics["judge"] == "fake"
     assert "Question: Question 3?\nAnswer: mark 5\nGround Truth: truth 3\n" in prompts[3]
 

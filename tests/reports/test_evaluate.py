@@ -78,6 +78,7 @@ def test_metrics_files_and_the_paper_layout(workspace: Path):
     metrics = json.loads((workspace / "reports/metrics/sqa3d.json").read_text())
     assert (metrics["EM@1"], metrics["EM@1-R"], metrics["n"]) == (40.0, 80.0, 5)
     assert metrics["protocol"] == "leo" and metrics["visual_blocks"] == 2.5
+    assert metrics["synthetic_scenes"] == 0  # sceneA, sceneB: not the demo's synthNNNN_00
     assert sorted(p.name for p in (workspace / "reports/metrics").iterdir()) == ["sqa3d.json"]
     text = (workspace / "reports/tables.md").read_text()
     ours = next(line for line in text.splitlines() if "**this run**" in line)

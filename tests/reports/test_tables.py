@@ -65,3 +65,48 @@ def test_published_rows_match_the_papers_headline_cells():
         cells = [row["scanqa"][k] for k in ("EM@1", "METEOR", "ROUGE_L", "SPICE")]
         assert abs(sum(cells) / 4 - row["table3"]["Avg"]) < 0.01, row
     assert "not re-checked" not in paper["source"] and "(paper)" in tables.paper_label(entropy)
+
+
+SETTINGS = tables.RunSettings(model="tiny", sampler="entropy", n_blocks=2, lora=False)
+
+
+def _msqa(means: dict, unscored: dict, failures: int, synthetic: int = 4) -> dict:
+    counts = dict.fromkeys(tables.llm_match.COLUMNS, 2)
+    return {"msqa": {"protocol": "llm-match", "n": 12, "LLM-Match": means, "counts": counts,
+                     "unscored": unscored, "parse_failures": failures, "judge": "tiny",
+                     "visual_blocks": 2, "synthetic_scenes": synthetic}}
+
+
+def _row(text: str) -> list[str]:
+    """The cells of this run's Table 2 row."""
+    table2 = text.split("## Table 2")[1].splitlines()
+    line = next(line for line in table2 if line.startswith("| **this run**"))
+    return [cell.strip() for cell in line.strip("|").split("|")]
+
+
+def test_an_unscored_llm_match_prints_na_with_the_count_never_zero():
+    none = dict.fromkeys((*tables.llm_match.COLUMNS, "Overall"), None)
+    results = _msqa(none, dict.fromkeys(tables.llm_match.COLUMNS, 2), failures=12)
+    row = _row(tables.render(results, SETTINGS, "val"))
+    assert row[1:] == ["n/a (2 of 2 unscored)"] * 6 + ["n/a (12 of 12 unscored)"]
+
+
+def test_a_partly_scored_column_says_how_many_were_left_out():
+    means = dict.fromkeys((*tables.llm_match.COLUMNS, "Overall"), 50.0) | {"Counting": None}
+    unscored = dict.fromkeys(tables.llm_match.COLUMNS, 0) | {"Counting": 2, "Spatial": 1}
+    row = _row(tables.render(_msqa(means, unscored, failures=3), SETTINGS, "val"))
+    assert row[1:3] == ["n/a (2 of 2 unscored)", "50.0"]
+    assert row[4] == "50.0 (1 of 2 unscored)" and row[7] == "50.0 (3 of 12 unscored)"
+
+
+def test_a_synthetic_run_is_a_smoke_test_in_its_own_table_above_the_papers():
+    means = dict.fromkeys((*tables.llm_match.COLUMNS, "Overall"), 50.0)
+    clean = dict.fromkeys(tables.llm_match.COLUMNS, 0)
+    text = tables.render(_msqa(means, clean, failures=0), SETTINGS, "val")
+    assert "smoke test on the demo's synthetic rooms" in text
+    ours, paper = text.split("### Table 2: MSR3D (LLM-Match), the paper's rows")
+    assert "(paper)" not in ours.split("## Table 2")[1] and "**this run**" not in paper
+    assert "cannot be compared with them" in paper and "(smoke test, synthetic rooms)" in ours
+    assert "GPT-4o" in paper  # the judge note stays
+    real = tables.render(_msqa(means, clean, failures=0, synthetic=0), SETTINGS, "val")
+    assert "smoke test" not in real and "### Table 1: ScanQA and SQA3D, the paper's rows" in real
