@@ -139,6 +139,8 @@ select_tokens:
   entropy_precision: fp32  # fp32 (exact) | released (fp16 as released: NaN rows ranked first)
   fps_height: 7  # fpsample bucket FPS KD-tree height
   neighbours: 10  # density: mean distance to this many nearest centres
+  density_order: score  # density rows by descending density | draw: in draw order (as released)
+  frames_pick: spaced  # 2D baseline: frames evenly spaced | random: torch.randperm (as released)
 
 answer:
   model: models/tiny-llava-ov-2d  # the shipped trained tiny VLM; paper: llava-onevision-qwen2-7b-ov-hf
@@ -161,6 +163,7 @@ answer:
   batch_size: 8  # questions per generate call
   use_cache: true  # KV cache (the released code runs without it: very slow at 32k tokens)
   blind: true  # also answer with no visual tokens (<dataset>.blind.jsonl): the blind row
+  blind_prompt: question  # the blind prompt is the question | newline: "\n" first (as released)
 
 lora:  # the optional finetune stage; when disabled it writes data/lora/disabled.json only
   enabled: false

@@ -105,6 +105,8 @@ select_tokens:
   chunk: 65536
   fps_height: 7
   neighbours: 10
+  density_order: draw  # density rows in draw order, as released
+  frames_pick: random  # the 2D baseline's frames: torch.randperm from `seed`, as released
   entropy_precision: released  # fp16 as released: NaN-entropy rows ranked first
 
 answer:
@@ -124,6 +126,7 @@ answer:
   batch_size: 8
   use_cache: true
   blind: false  # the no-visual-tokens row of the demo tables (demo: true)
+  blind_prompt: newline  # the blind prompt is "\n" + the question, as released
 
 lora:  # SplatTalk zero-shot; `-S lora.enabled=true` gives -ScanQA-FT (split train)
   enabled: false

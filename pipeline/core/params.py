@@ -117,10 +117,19 @@ def param(
     default: Any = dataclasses.MISSING,
     *,
     factory: Callable[[], Any] | None = None,
+    released: Any = dataclasses.MISSING,
+    quiet_default: bool = False,
     **limits: Any,
 ) -> Any:
-    """A dataclass field with `default` (or `factory`) and `Limits(**limits)`, checked on load."""
-    metadata = {"limits": Limits(**limits)}
+    """A dataclass field with `default` (or `factory`) and `Limits(**limits)`, checked on load.
+
+    `released`: the value that does what the released SplatTalk code does, which makes the
+    field a released-mode switch (docs/released.md tables them all). `quiet_default`: while
+    the field holds its default it is left out of `fingerprint_values`, so that adding it
+    kept the stamps of outputs made before it existed."""
+    metadata: dict[str, Any] = {"limits": Limits(**limits), "quiet_default": quiet_default}
+    if released is not dataclasses.MISSING:
+        metadata["released"] = released
     if factory is not None:
         return dataclasses.field(default_factory=factory, metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)
@@ -132,6 +141,16 @@ SEED_LIMITS = {"ge": 0, "le": 2**32 - 1}  # what numpy's legacy global seed acce
 def seed_param(default: int = 0) -> Any:
     """A seed field: an integer in [0, 2^32 - 1]."""
     return param(default, **SEED_LIMITS)
+
+
+def fingerprint_values(params: Any) -> dict[str, Any]:
+    """`dataclasses.asdict(params)` for a fingerprint, less its `quiet_default` fields that
+    hold their defaults."""
+    values = dataclasses.asdict(params)
+    for f in dataclasses.fields(params):
+        if f.metadata.get("quiet_default") and values[f.name] == f.default:
+            del values[f.name]
+    return values
 
 
 def shown(value: Any) -> str:

@@ -20,7 +20,7 @@ class FreeSplatConfig:
 
     # ours: this repository's model (the default); released: the released SplatTalk's
     # architecture and forward semantics, and its LPIPS input scaling in training
-    mode: str = param("ours", choices=("ours", "released"))
+    mode: str = param("ours", choices=("ours", "released"), released="released")
 
     # encoder.py: timm backbone (features_only, strides 2..32) + full-resolution RGB skip
     backbone: str = "tf_efficientnetv2_s.in21k_ft_in1k"  # ImageNet-21k weights, as released
@@ -48,7 +48,7 @@ class FreeSplatConfig:
     scale_range: float = param(14.5, ge=0)
     # SH DC = head output + RGB2SH(colour of the Gaussian's pixel): colours start at the
     # frames' colours instead of grey. False is the released head (colours start grey).
-    color_from_pixels: bool = False
+    color_from_pixels: bool = param(False, released=False)
 
     def __post_init__(self) -> None:
         self.cv_channels = tuple(self.cv_channels)

@@ -3,7 +3,12 @@
 K = min(n_blocks, floor(N / 729)) x 729: whole blocks of 729 tokens, one per `<image>`
 placeholder (44 x 729 = 32,076 in the paper). Every sampler returns `(ids, scores)`:
 int64 [K] row ids and float32 [K] scores, sorted by descending score (ties by id), which
-is the order handed to the LLM unless `spatial_order` rearranges it.
+is the order handed to the LLM unless `spatial_order` rearranges it (or, released-mode
+switches, density in draw order).
+
+Ranking rule (`ranked`, used wherever rows are sorted by score): descending score, NaN
+above every number (where the released code's `torch.topk` puts it), ties by ascending row
+index; -0.0 and 0.0 are equal. The same rows in the same order on CPU and CUDA.
 
 | sampler | picks | score |
 |---|---|---|
@@ -12,10 +17,12 @@ is the order handed to the LLM unless `spatial_order` rearranges it.
 | fps | farthest point sampling on the centres | 1 - rank / K in the FPS order |
 | random | uniform without replacement | 1 - rank / K in the draw order |
 | density | drawn in proportion to 1 / mean 10-NN distance, without replacement | the density |
+| | (`order: draw`: in draw order, as released) | |
 | frames | the 729 tokens of n_blocks uniformly spaced frames | 1 - rank / K (frame, token) |
+| | (`pick: random`: n_blocks frames of `torch.randperm`, as released) | |
 
 So for fps, random and frames "by score" means in selection order: FPS coarse to fine,
-the random draw order, frames in time order.
+the random draw order, frames in time order (or draw order).
 """
 
 from __future__ import annotations
@@ -29,11 +36,14 @@ import torch
 from scipy.spatial import cKDTree
 
 from pipeline.artifacts.tokens import TOKENS_PER_BLOCK
+from pipeline.core.distributed import resolve_device
 from pipeline.core.errors import InputError
 from pipeline.core.progress import console
 
 MORTON_BITS = 21  # per axis: 3 x 21 = 63 bits fit one uint64
 PRECISIONS = ("fp32", "released")  # the entropy's arithmetic
+DENSITY_ORDERS = ("score", "draw")  # density rows by descending density | in draw order
+FRAME_PICKS = ("spaced", "random")  # the 2D baseline's frames: evenly spaced | torch.randperm
 
 Selection = tuple[np.ndarray, np.ndarray]  # ids int64 [K], scores float32 [K]
 Decoder = Callable[[torch.Tensor], torch.Tensor]  # codes [n, C] -> tokens [n, D]
@@ -48,10 +58,23 @@ def budget(n: int, n_blocks: int, where: Path | str) -> int:
     return min(n_blocks, n // TOKENS_PER_BLOCK) * TOKENS_PER_BLOCK
 
 
+def ranked(scores: torch.Tensor | np.ndarray, device: torch.device | None = None) -> np.ndarray:
+    """Row indices int64 [N] in the ranking rule's order (module docstring), computed on
+    `device` (that of `scores` when None). Two stable sorts: by value with NaN as +inf, then
+    NaN rows first; -0.0 becomes 0.0 first, since a radix sort (CUDA) orders them apart."""
+    values = torch.as_tensor(scores).to(device)
+    nan = torch.isnan(values)
+    keys = torch.where(nan, torch.inf, values + 0.0)  # -0.0 + 0.0 = 0.0
+    order = torch.sort(keys, descending=True, stable=True).indices
+    order = order[torch.sort(nan[order].to(torch.uint8), descending=True, stable=True).indices]
+    return order.cpu().numpy()
+
+
 def by_score(ids: np.ndarray, scores: np.ndarray) -> Selection:
-    """`(ids, scores)` sorted by descending score, ties by ascending id."""
+    """`(ids, scores)` by the ranking rule, ties by ascending id."""
     ids, scores = np.asarray(ids, np.int64), np.asarray(scores, np.float32)
-    order = np.lexsort((ids, -scores))
+    by_id = np.argsort(ids, kind="stable")
+    order = by_id[ranked(scores[by_id])]
     return ids[order], scores[order]
 
 
@@ -99,17 +122,19 @@ def entropy(
     where: Path | str,
     chunk: int = 8192,
     precision: str = "fp32",
+    device: torch.device | None = None,
 ) -> Selection:
     """The paper's sampler: the K Gaussians whose decoded D-dim tokens have the highest
-    softmax entropy. Rows whose decoding has a NaN or Inf are dropped (with a count), as the
-    released code does. `fp32`: the exact entropy (no 1e-8 inside the log), ranked by
-    descending value, ties by id. `released`: `released_entropies`, ranked by `torch.topk`,
-    which puts NaN first, so rows with an underflowed probability are picked first."""
+    softmax entropy, by the ranking rule, ranked on `device` (None: CUDA when present, as
+    the released code). Rows whose decoding has a NaN or Inf are dropped (with a count), as
+    the released code does. `fp32`: the exact entropy (no 1e-8 inside the log).
+    `released`: `released_entropies`, whose NaN rows (an underflowed probability) rank
+    first, as under the released `torch.topk`."""
     if precision == "released":
-        h16, finite = released_entropies(codes, decode, chunk)
+        h, finite = released_entropies(codes, decode, chunk)
     else:
-        h = entropies(codes, decode, chunk)
-        finite = np.isfinite(h)
+        exact = entropies(codes, decode, chunk)
+        h, finite = torch.from_numpy(exact), np.isfinite(exact)
     kept = np.flatnonzero(finite)
     if len(kept) < len(codes):
         console.print(
@@ -118,17 +143,16 @@ def entropy(
             highlight=False,
         )
     k = budget(len(kept), n_blocks, where)
+    scores = h[torch.from_numpy(kept)]
     if precision == "released":
-        top = torch.topk(h16[torch.from_numpy(kept)], k, largest=True, sorted=True)
-        nan = int(torch.isnan(h16[torch.from_numpy(kept)]).sum())
+        nan = int(torch.isnan(scores).sum())
         console.print(
             f"{where}: {nan} of {len(kept)} Gaussians have a NaN float16 entropy "
             f"({nan / len(kept):.2%}), ranked first",
             highlight=False,
         )
-        return kept[top.indices.numpy()], top.values.float().numpy()
-    top = kept[np.argpartition(-h[kept], k - 1)[:k]] if k < len(kept) else kept
-    return by_score(top, h[top])
+    top = ranked(scores, device or resolve_device("auto"))[:k]
+    return kept[top], scores[torch.from_numpy(top)].float().numpy()
 
 
 def fps(
@@ -179,24 +203,38 @@ def density(
     rng: np.random.Generator,
     where: Path | str,
     neighbours: int = 10,
+    order: str = "score",
 ) -> Selection:
     """K rows drawn in proportion to their density without replacement (the released code's
     `torch.multinomial`), here by exponential keys: the K smallest E_i / w_i, E_i ~ Exp(1),
-    are a draw of K without replacement with weights w (Efraimidis-Spirakis)."""
+    are a draw of K without replacement with weights w (Efraimidis-Spirakis), and ascending
+    keys are the order of the draws. `order`: `score`, by descending density (ours); `draw`,
+    in draw order (as the released code keeps them); the scores are the densities."""
     k = budget(len(means), n_blocks, where)
     weights = densities(means, neighbours)
     keys = rng.exponential(size=len(means)) / weights
     ids = np.argpartition(keys, k - 1)[:k] if k < len(means) else np.arange(len(means))
-    return by_score(ids, weights[ids])
+    ids = ids[np.argsort(keys[ids], kind="stable")]  # in draw order
+    if order == "score":
+        return by_score(ids, weights[ids])
+    return ids.astype(np.int64), weights[ids]
 
 
-def frames(n_frames: int, n_blocks: int, where: Path | str) -> Selection:
-    """The 2D baseline: every token of min(n_blocks, F) frames spaced uniformly over the F
-    frames of the token store (block centres, floor((i + 1/2) F / b)); ids = frame index x
-    729 + token index, in (frame, token) order."""
+def frames(
+    n_frames: int, n_blocks: int, where: Path | str, pick: str = "spaced", seed: int = 0
+) -> Selection:
+    """The 2D baseline: every token of b = min(n_blocks, F) of the token store's F frames;
+    ids = frame index x 729 + token index, frame by frame. `pick`: `spaced` (ours), spaced
+    uniformly (block centres, floor((i + 1/2) F / b)), in time order; `random` (as
+    released), the first b of `torch.randperm(F)` after seeding torch's CPU generator with
+    `seed`, in that order."""
     k = budget(n_frames * TOKENS_PER_BLOCK, n_blocks, where)
     blocks = k // TOKENS_PER_BLOCK
-    picked = (2 * np.arange(blocks) + 1) * n_frames // (2 * blocks)
+    if pick == "random":
+        generator = torch.Generator().manual_seed(seed)
+        picked = torch.randperm(n_frames, generator=generator)[:blocks].numpy()
+    else:
+        picked = (2 * np.arange(blocks) + 1) * n_frames // (2 * blocks)
     ids = (picked[:, None] * TOKENS_PER_BLOCK + np.arange(TOKENS_PER_BLOCK)).reshape(-1)
     return ids.astype(np.int64), rank_scores(k)
 

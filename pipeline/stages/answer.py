@@ -26,7 +26,7 @@ from pipeline.core.distributed import Shard, barrier, process_group
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, is_done, read_stamp, write_sidecar
 from pipeline.core.ownership import STAMPED_FILE
-from pipeline.core.params import check
+from pipeline.core.params import check, fingerprint_values
 from pipeline.core.progress import StageTimer, console, track
 from pipeline.vlm.answerer import Answerer, AnswerParams, load_answerer
 from pipeline.vlm.checkpoints import check_checkpoint, model_identity
@@ -145,7 +145,7 @@ def run(
     check_checkpoint(params.model, params.revision)
     identity = fingerprint(
         VERSION,
-        dataclasses.asdict(params),
+        fingerprint_values(params),
         model_identity(params.model, params.revision),
         model_identity(str(lora_dir), None) if lora_dir else None,
         model_identity(str(inputs.ae), None) if Path(inputs.ae).is_dir() else None,

@@ -63,8 +63,9 @@ class ExportGaussiansParams:
     preview_views: int = param(3, ge=1)  # rows of the preview, uniform over the scene's frames
     preview_scale: int = param(4, ge=1)  # nearest-neighbour upscaling of each panel (32 -> 128)
     threads: int = param(0, ge=0)  # torch intra-op threads, 0 = torch's default; demo: 1
-    fusion_rel_threshold: float | None = param(None, ge=0)  # None: the model's (released: 0.05)
-    fusion_abs_threshold: float | None = param(None, ge=0)  # metres; None: the model's (0.1)
+    # None: the model's own (released: 0.05 and 0.1 m)
+    fusion_rel_threshold: float | None = param(None, ge=0, released=None)
+    fusion_abs_threshold: float | None = param(None, ge=0, released=None)  # metres
 
 
 def load_splat_model(folder: Path, device: torch.device) -> tuple[SplatModel, str]:

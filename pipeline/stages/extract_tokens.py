@@ -40,7 +40,8 @@ class ExtractTokensParams:
 
     model: str = "data/models/tiny-llava-ov"  # a local directory or a hub id
     revision: str | None = None  # hub revision (pin a commit sha for exact resume)
-    dtype: str = param("auto", choices=DTYPES)  # auto: bf16 on CUDA, float32 on CPU
+    # auto: bf16 on CUDA, float32 on CPU (the released extraction: float16)
+    dtype: str = param("auto", choices=DTYPES, released="float16")
     batch_size: int = param(16, ge=1)  # frames per forward pass
     codec: str = param("zstd", choices=CODECS)  # none | zstd | blosc-zstd | blosc-lz4
     level: int = param(1, ge=0, le=22)  # Zstd(1) keeps ~1.08x at near-uncompressed speed

@@ -36,7 +36,8 @@ class SampleFramesParams:
     """`sample_frames` section of params.yaml."""
 
     count: int = param(100, ge=1)  # context views per scene (the paper: 100)
-    pool: int = param(0, ge=0)  # frames kept, uniform: 0 = every usable frame (as released)
+    # frames kept, uniform: 0 = every usable frame (as released)
+    pool: int = param(0, ge=0, released=0)
     seed: int = seed_param()  # random start of the uniform grids, per scene
     vlm_size: int = param(384, ge=1)  # LLaVA-OneVision's SigLIP input (384 x 384)
     splat_height: int = param(32, ge=1)  # the splat model's input (32 x 32 in the paper)

@@ -37,7 +37,7 @@ from pipeline.core.params import check, param, seed_param
 from pipeline.core.progress import StageTimer, track
 from pipeline.selection import samplers
 
-VERSION = 1
+VERSION = 2  # 2: ties in the entropy ranking broken by row index (samplers.ranked)
 ORDERS = ("score", "spatial")
 
 
@@ -46,13 +46,18 @@ class SelectTokensParams:
     """`select_tokens` section of params.yaml (the sampler is the top-level key `sampler`)."""
 
     n_blocks: int = param(44, ge=1)  # blocks of 729 tokens, one per <image> (paper: 44)
-    order: str = param("score", choices=ORDERS)  # score (descending, as the paper) | spatial
-    seed: int = seed_param()  # fps start, random and density draws; mixed with the scene id
+    # score (descending, as the paper) | spatial
+    order: str = param("score", choices=ORDERS, released="score")
+    seed: int = seed_param()  # fps start, random, density (mixed with the scene id), frames draws
     chunk: int = param(8192, ge=1)  # Gaussians decoded per forward pass (entropy): ~ chunk x D
     # entropy arithmetic: fp32 (exact) | released (fp16 as released: NaN rows ranked first)
-    entropy_precision: str = param("fp32", choices=samplers.PRECISIONS)
+    entropy_precision: str = param("fp32", choices=samplers.PRECISIONS, released="released")
     fps_height: int = param(7, ge=1)  # KD-tree height of fpsample's bucket FPS
     neighbours: int = param(10, ge=1)  # density: mean distance to this many nearest centres
+    # density rows: score (by descending density) | draw (in draw order, as released)
+    density_order: str = param("score", choices=samplers.DENSITY_ORDERS, released="draw")
+    # the 2D baseline's frames: spaced (evenly) | random (torch.randperm from `seed`, as released)
+    frames_pick: str = param("spaced", choices=samplers.FRAME_PICKS, released="random")
 
 
 def input_identity(path: Path, code_dim: int | None) -> str:
@@ -75,8 +80,10 @@ def select_gaussians(
     path: Path,
     rng: np.random.Generator,
     decode: samplers.Decoder | None,
+    device: torch.device | None = None,
 ) -> samplers.Selection:
-    """Run a 3D sampler on one Gaussians file, then put the selection in `params.order`."""
+    """Run a 3D sampler on one Gaussians file (entropy ranked on `device`), then put the
+    selection in `params.order`."""
     data = read_parquet(path, ["means", "codes"] if sampler == "entropy" else ["means"])
     means = data["means"]
     bad = int((~np.isfinite(means).all(axis=1)).sum())
@@ -86,14 +93,17 @@ def select_gaussians(
         if decode is None:
             raise ValueError("the entropy sampler needs a decoder")
         selection = samplers.entropy(
-            data["codes"], decode, params.n_blocks, path, params.chunk, params.entropy_precision
-        )
+            data["codes"], decode, params.n_blocks, path, params.chunk,
+            params.entropy_precision, device,
+        )  # fmt: skip
     elif sampler == "fps":
         selection = samplers.fps(means, params.n_blocks, rng, path, params.fps_height)
     elif sampler == "random":
         selection = samplers.random(len(means), params.n_blocks, rng, path)
     else:
-        selection = samplers.density(means, params.n_blocks, rng, path, params.neighbours)
+        selection = samplers.density(
+            means, params.n_blocks, rng, path, params.neighbours, params.density_order
+        )
     return samplers.spatial_order(selection, means) if params.order == "spatial" else selection
 
 
@@ -104,7 +114,9 @@ def select_frames(params: SelectTokensParams, store_path: Path) -> samplers.Sele
         raise InputError(
             store_path, f"{store.tokens.shape[1]} tokens a frame, not {TOKENS_PER_BLOCK}"
         )
-    return samplers.frames(store.tokens.shape[0], params.n_blocks, store_path)
+    return samplers.frames(
+        store.tokens.shape[0], params.n_blocks, store_path, params.frames_pick, params.seed
+    )
 
 
 def run(
@@ -128,7 +140,7 @@ def run(
         inputs = scene_paths(tokens_dir, ".zarr", "token store", only_scene)
     else:
         inputs = scene_paths(gaussians_dir, ".parquet", "Gaussians file", only_scene)
-    decode, weights, code_dim = None, None, None
+    decode, weights, code_dim, torch_device = None, None, None, None
     if sampler == "entropy":
         torch_device = resolve_device(device)
         model = load_autoencoder(ae_dir, torch_device)
@@ -151,7 +163,7 @@ def run(
                 selection = select_frames(params, path)
             else:
                 rng = np.random.default_rng([params.seed, zlib.crc32(scene.encode())])
-                selection = select_gaussians(params, sampler, path, rng, decode)
+                selection = select_gaussians(params, sampler, path, rng, decode, torch_device)
             k = len(selection[0])
             metadata = {
                 "sampler": sampler,

@@ -22,7 +22,13 @@ from pipeline.core.params import param
 from pipeline.vlm.checkpoints import DTYPES
 from pipeline.vlm.lora import merge_adapter
 from pipeline.vlm.model import VLM
-from pipeline.vlm.prompting import SceneInputs, VisualSources, question_embeddings, user_text
+from pipeline.vlm.prompting import (
+    BLIND_PROMPTS,
+    SceneInputs,
+    VisualSources,
+    question_embeddings,
+    user_text,
+)
 
 # LLaVA-OneVision's own short-answer instruction (lmms-eval); the released SplatTalk code
 # asks the raw question with no instruction.
@@ -38,20 +44,25 @@ class AnswerParams:
 
     model: str = "data/models/tiny-llava-ov"  # a local directory or a hub id
     revision: str | None = None
-    dtype: str = param("auto", choices=DTYPES)  # auto: bf16 on CUDA, float32 on CPU
+    # auto: bf16 on CUDA, float32 on CPU (the released code answers in float16)
+    dtype: str = param("auto", choices=DTYPES, released="float16")
     datasets: list[str] = param(
         factory=lambda: ["scanqa", "sqa3d", "msqa"], choices=tuple(DEFAULT_FILES), min_len=1
     )
     split: str = "val"
     files: dict[str, list[str]] = dataclasses.field(default_factory=dict)  # {split} patterns
-    instructions: dict[str, str] = dataclasses.field(
-        default_factory=lambda: {"scanqa": SHORT_ANSWER, "sqa3d": SHORT_ANSWER}
+    instructions: dict[str, str] = param(
+        factory=lambda: {"scanqa": SHORT_ANSWER, "sqa3d": SHORT_ANSWER}, released={}
     )
-    max_new_tokens: int = param(16, ge=1)  # the released protocol: 1024
-    postprocess: str = param("none", choices=POSTPROCESS)  # the released protocol: released
+    max_new_tokens: int = param(16, ge=1, released=1024)
+    postprocess: str = param("none", choices=POSTPROCESS, released="released")
     batch_size: int = param(8, ge=1)  # questions per generate call (prompts of one scene)
     use_cache: bool = True  # the released code runs without (very slow at 32k tokens)
     blind: bool = False  # also answer with no visual tokens: <dataset>.blind.jsonl (baseline)
+    # without visual tokens, the user turn: question (the text alone) | newline ("\n" first)
+    blind_prompt: str = param(
+        "question", choices=BLIND_PROMPTS, released="newline", quiet_default=True
+    )
 
     @property
     def benchmarks(self) -> Benchmarks:
@@ -79,7 +90,10 @@ class Answerer:
             for start in range(0, len(group), self.params.batch_size):
                 batch = group[start : start + self.params.batch_size]
                 embeds = [
-                    question_embeddings(self.vlm, user_text(q, instruction), blocks) for q in batch
+                    question_embeddings(
+                        self.vlm, user_text(q, instruction), blocks, self.params.blind_prompt
+                    )
+                    for q in batch
                 ]
                 if prefix is None and self.params.use_cache and blocks:
                     # The scene's prompt up to its last visual block is prefilled once.

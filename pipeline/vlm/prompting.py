@@ -9,6 +9,9 @@ prompt (docs/answering.md):
     <|im_start|>system\\nYou are a helpful assistant.<|im_end|>\\n
     <|im_start|>user\\n<image>...<image>\\n{situation} {question}\\n{instruction}<|im_end|>\\n
     <|im_start|>assistant\\n
+
+With no blocks (the blind baseline) the user turn is the text alone, or, with the blind
+prompt `newline` (as released: zero placeholders, then the newline), "\\n" and the text.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from pipeline.core.errors import InputError
 from pipeline.vlm.model import VLM
 
 IGNORE = -100  # label of positions without loss (the prompt, padding)
+BLIND_PROMPTS = ("question", "newline")  # the user turn without visual tokens: text | "\n" text
 
 Decode = Callable[[torch.Tensor], torch.Tensor]  # codes [N, C] -> tokens [N, D]
 
@@ -54,8 +58,13 @@ def split_blocks(tokens: torch.Tensor, size: int = TOKENS_PER_BLOCK) -> list[tor
     return list(torch.split(tokens, size, dim=0))
 
 
-def question_embeddings(vlm: VLM, text: str, blocks: Sequence[torch.Tensor]) -> torch.Tensor:
-    """[L, D]: the chat prompt with one `<image>` per block, each replaced by its block."""
+def question_embeddings(
+    vlm: VLM, text: str, blocks: Sequence[torch.Tensor], blind_prompt: str = "question"
+) -> torch.Tensor:
+    """[L, D]: the chat prompt with one `<image>` per block, each replaced by its block;
+    without blocks, `blind_prompt` `newline` puts "\\n" before the text (module docstring)."""
+    if not blocks and blind_prompt == "newline":
+        text = "\n" + text
     return vlm.prompt_embeddings(vlm.chat_prompt(text, len(blocks)), blocks)
 
 

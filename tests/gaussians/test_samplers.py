@@ -119,6 +119,47 @@ def test_frames_are_uniform_whole_frames():
     assert np.array_equal(samplers.frames(3, 44, "scene")[0], np.arange(3 * 729))
 
 
+class GivenExponentials:
+    """A generator stand-in whose exponential draws are the given values."""
+
+    def __init__(self, values: np.ndarray) -> None:
+        self.values = values
+
+    def exponential(self, size: int) -> np.ndarray:
+        assert size == len(self.values)
+        return self.values
+
+
+def test_density_draw_order_by_hand():
+    """Keys E_i / w_i = 1000 - i (E chosen so): the K = 729 smallest are rows 999 down to
+    271, drawn in that order; `score` orders the same rows by descending density."""
+    means = np.random.default_rng(0).uniform(-1, 1, (1000, 3)).astype(np.float32)
+    weights = samplers.densities(means)
+    given = GivenExponentials((1000 - np.arange(1000)) * weights.astype(np.float64))
+    ids, scores = samplers.density(means, 1, given, "scene", order="draw")
+    assert ids.tolist() == list(range(999, 270, -1))
+    np.testing.assert_array_equal(scores, weights[ids])
+    by_density, _ = samplers.density(means, 1, given, "scene", order="score")
+    assert set(by_density.tolist()) == set(range(271, 1000))
+    assert by_density.tolist() == sorted(range(271, 1000), key=lambda i: (-weights[i], i))
+
+
+def test_released_frames_are_torchs_seeded_randperm_in_draw_order():
+    """As released: torch.manual_seed(0), then the first frames of torch.randperm(F)."""
+    ids, _ = samplers.frames(10, 4, "scene", pick="random", seed=0)
+    frames, tokens = np.divmod(ids, 729)
+    assert frames[::729].tolist() == [4, 1, 7, 5]  # drawn without replacement, not sorted
+    assert np.array_equal(tokens, np.tile(np.arange(729), 4))
+    torch.manual_seed(0)
+    official = torch.randperm(100)[:44].tolist()
+    assert samplers.frames(100, 44, "scene", "random", 0)[0][::729].tolist() == [
+        f * 729 for f in official
+    ]
+    assert samplers.frames(100, 44, "scene", "random", 1)[0][::729].tolist() != [
+        f * 729 for f in official
+    ]
+
+
 def test_spatial_order_is_a_z_order_permutation():
     means = np.random.default_rng(0).uniform(-1, 1, (N, 3)).astype(np.float32)
     ids, scores = run_sampler("random", means, 3)

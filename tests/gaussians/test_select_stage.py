@@ -62,6 +62,18 @@ def test_writes_the_contract(inputs: Path, sampler: str):
     assert not [p for p in written[0].parent.iterdir() if p.name.startswith(".")]
 
 
+def test_the_released_switches_reach_the_samplers(inputs: Path):
+    random_frames = dataclasses.replace(PARAMS, frames_pick="random", seed=3)
+    frames = pd.read_parquet(select(inputs, "frames", random_frames)[0])["gaussian_id"]
+    picked = torch.randperm(5, generator=torch.Generator().manual_seed(3))[:2].tolist()
+    assert frames.to_numpy()[::729].tolist() == [f * 729 for f in picked]
+    in_draw_order = dataclasses.replace(PARAMS, density_order="draw")
+    drawn = pd.read_parquet(select(inputs, "density", in_draw_order)[0])
+    ours = pd.read_parquet(select(inputs, "density")[0])
+    assert set(drawn["gaussian_id"]) == set(ours["gaussian_id"])  # the same draws
+    assert np.all(np.diff(ours["score"]) <= 0) and not np.all(np.diff(drawn["score"]) <= 0)
+
+
 def test_skips_a_finished_scene_and_redoes_a_changed_one(inputs: Path, make_gaussians):
     first = select(inputs, "fps")
     before = {p.name: p.read_bytes() for p in first}

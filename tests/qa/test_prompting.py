@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,8 @@ import torch
 from pipeline.artifacts.selected import read_selected
 from pipeline.artifacts.tokens import TOKENS_PER_BLOCK, create_tokens
 from pipeline.core.errors import InputError
+from pipeline.core.params import fingerprint_values
+from pipeline.vlm.answerer import AnswerParams
 from pipeline.vlm.model import VLM
 from pipeline.vlm.prompting import (
     frame_tokens,
@@ -41,6 +44,38 @@ def test_visual_rows_replace_the_placeholders_and_nothing_else(vlm: VLM, n_block
     start, stop = where[0], where[0] + n_blocks * TOKENS_PER_BLOCK
     torch.testing.assert_close(embeds[start:stop], torch.cat(blocks))
     torch.testing.assert_close(torch.cat([embeds[:start], embeds[stop:]]), text_rows)
+
+
+CHAT = (
+    "<|im_start|>system\nYou are a helpful assistant.<|im_end|>\n<|im_start|>user\n{user}"
+    "<|im_end|>\n<|im_start|>assistant\n"
+)
+
+
+@pytest.mark.parametrize(("blind_prompt", "user"), [
+    ("question", "What color is the desk?"),
+    ("newline", "\nWhat color is the desk?"),  # as released: no <image>, then "\n", then q
+])  # fmt: skip
+def test_the_blind_prompt_by_hand(vlm: VLM, blind_prompt: str, user: str) -> None:
+    embeds = question_embeddings(vlm, "What color is the desk?", [], blind_prompt)
+    ids = vlm.tokenizer(CHAT.format(user=user), add_special_tokens=False)["input_ids"]
+    torch.testing.assert_close(embeds, vlm.model.get_input_embeddings()(torch.tensor(ids)))
+
+
+def test_the_blind_prompt_changes_only_prompts_without_blocks(vlm: VLM) -> None:
+    blocks = split_blocks(torch.randn(TOKENS_PER_BLOCK, D))
+    text = "What color is the desk?"
+    released = question_embeddings(vlm, text, blocks, "newline")
+    torch.testing.assert_close(released, question_embeddings(vlm, text, blocks))
+    blind = [len(question_embeddings(vlm, text, [], b)) for b in ("question", "newline")]
+    assert blind[1] > blind[0]  # without blocks, the newline makes the prompt longer
+
+
+def test_the_blind_prompt_at_its_default_keeps_the_answer_stamps() -> None:
+    values = fingerprint_values(AnswerParams())
+    assert values == {k: v for k, v in dataclasses.asdict(AnswerParams()).items()
+                      if k != "blind_prompt"}  # fmt: skip
+    assert fingerprint_values(AnswerParams(blind_prompt="newline"))["blind_prompt"] == "newline"
 
 
 def test_training_labels_cover_the_answer_only(vlm: VLM) -> None:
