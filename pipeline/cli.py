@@ -583,6 +583,15 @@ def ablate_command(
     report_only: Annotated[
         bool, typer.Option(help="only rewrite the tables from the experiments already run")
     ] = False,
+    experiments: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--experiments",
+            metavar="NAME",
+            help="with --report-only: tabulate these experiments (repeat the option; "
+            "default the ablate-* ones)",
+        ),
+    ] = None,
     params_file: ParamsOption = DEFAULT_PARAMS,
 ) -> None:
     """Run the sampler and token-count ablations as DVC experiments; write their tables."""
@@ -592,7 +601,10 @@ def ablate_command(
 
     params = load_section(ablate.AblateParams, "ablate", params_file)
     sampler = read_sampler(params_file)
-    ablate.run(params, sampler, repo, markdown, chart, report_only=report_only)
+    ablate.run(
+        params, sampler, repo, markdown, chart, report_only=report_only,
+        experiments=experiments or (),
+    )  # fmt: skip
 
 
 def params_classes() -> tuple[dict[str, type], tuple[type, ...]]:
@@ -702,7 +714,9 @@ def ask_command(
         device_for_rank(device),
         lora_dir if lora.enabled else None,
     )
-    typer.echo(ask.ask(answerer, scene, question, region, instruction))
+    reply = ask.ask(answerer, scene, question, region, instruction)
+    typer.echo(reply.answer)
+    typer.echo(reply.visual.summary(), err=True)  # stdout stays the bare answer
 
 
 if __name__ == "__main__":

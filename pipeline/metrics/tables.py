@@ -88,7 +88,8 @@ def unscored_note(metrics: dict[str, Any], key: str) -> str | None:
         k, n = failures, metrics["n"]
     else:
         k, n = unscored.get(column), counts.get(column)
-    value = lookup(metrics, key)
+    # none scored: a number stored anyway is the old files' fill-in (unparsed = mark 1 = 0)
+    value = None if failures == metrics["n"] else lookup(metrics, key)
     shown = "n/a" if value is None else f"{value:.1f}"
     if k is None or n is None:
         return None if value is not None else "n/a (unscored)"

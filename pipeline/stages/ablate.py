@@ -9,7 +9,8 @@ and a bar chart, `reports/ablations.png`. Only the stages downstream of the chan
 rerun (select-tokens, finetune, answer, evaluate); the rest comes from DVC's run cache.
 
 An earlier experiment of the same name (an earlier `ablate`) is replaced; other experiments
-and the workspace are left alone.
+and the workspace are left alone. `--report-only --experiments NAME ...` tabulates any
+experiments instead (yours, from `dvc exp run -n NAME`), in one table by name.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import json
 import os
 import subprocess
 import sys
-from collections.abc import Iterator, Sequence
+from collections.abc import Collection, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -121,12 +122,14 @@ def _experiment_nodes(node: Any) -> Iterator[dict[str, Any]]:
             yield from _experiment_nodes(value)
 
 
-def experiment_metrics(show: Any) -> dict[str, dict[str, dict[str, Any]]]:
-    """name -> {dataset: metrics} of the `ablate-` experiments in `dvc exp show --json`
-    (the newest record of a name wins)."""
+def experiment_metrics(
+    show: Any, names: Collection[str] = ()
+) -> dict[str, dict[str, dict[str, Any]]]:
+    """name -> {dataset: metrics} of the experiments `names` (default: the `ablate-` ones) in
+    `dvc exp show --json` (the newest record of a name wins)."""
     found: dict[str, tuple[str, dict[str, dict[str, Any]]]] = {}
     for node in _experiment_nodes(show):
-        if not node["name"].startswith(PREFIX):
+        if not (node["name"] in names if names else node["name"].startswith(PREFIX)):
             continue
         data = node["data"]
         stamp = str(data.get("timestamp") or "")
@@ -189,6 +192,28 @@ def render(grid: list[Variant], results: dict[str, dict[str, dict[str, Any]]], s
             table = tables.markdown_table(COLUMNS, rows + published)
         parts += ["", f"## {title}", "", table, ""]
         parts.append(paper[section]["note"].strip())
+    return _with_missing(parts, missing)
+
+
+def render_named(names: Sequence[str], results: dict[str, dict[str, dict[str, Any]]]) -> str:
+    """reports/ablations.md for experiments chosen by name: one table, a row per experiment."""
+    rows = [(f"`{name}`", results[name]) for name in names if name in results]
+    parts = [
+        "# Ablations",
+        "",
+        "Each row is the DVC experiment of that name (`dvc exp show` lists them), chosen with "
+        "`splattalk ablate --report-only --experiments`; the paper's rows are in "
+        "reports/tables.md.",
+        "",
+        "## Experiments",
+        "",
+        tables.markdown_table(COLUMNS, rows),
+    ]
+    return _with_missing(parts, [name for name in names if name not in results])
+
+
+def _with_missing(parts: list[str], missing: list[str]) -> str:
+    """The tables' text, closed by the experiments that have no results."""
     if missing:
         parts += ["", f"Failed or missing experiments: {', '.join(missing)}."]
     return "\n".join(parts) + "\n"
@@ -207,26 +232,27 @@ def _row_label(variant: Variant, metrics: dict[str, dict[str, Any]]) -> str:
 
 
 def bar_chart(
-    grid: list[Variant], results: dict[str, dict[str, dict[str, Any]]], out: Path
+    names: Sequence[str], results: dict[str, dict[str, dict[str, Any]]], out: Path
 ) -> None:
-    """Grouped bars: per experiment, the headline metric of each benchmark, values printed."""
+    """Grouped bars: per experiment (in `names` order), the headline metric of each benchmark,
+    values printed (an unscored one as 0)."""
     import matplotlib
 
     matplotlib.use("Agg")
     from matplotlib import pyplot as plt
 
-    done = [v for v in grid if v.name in results]
+    done = [name for name in names if name in results]
     columns = [(d, k, h) for d, k, h in COLUMNS if h in CHART_COLUMNS]
     width = 0.8 / len(columns)
     fig, ax = plt.subplots(figsize=(2.0 + 1.1 * len(done), 3.6), dpi=120)
     top = 1.0
     for i, (dataset, key, header) in enumerate(columns):
-        values = [tables.lookup(results[v.name].get(dataset, {}), key) or 0.0 for v in done]
+        values = [tables.lookup(results[name].get(dataset, {}), key) or 0.0 for name in done]
         top = max(top, *values)
         offset = (i - (len(columns) - 1) / 2) * width
         bars = ax.bar([j + offset for j in range(len(done))], values, width, label=header)
         ax.bar_label(bars, fmt="%.1f", fontsize=6)
-    ax.set_xticks(range(len(done)), [v.name.removeprefix(PREFIX) for v in done], rotation=30)
+    ax.set_xticks(range(len(done)), [name.removeprefix(PREFIX) for name in done], rotation=30)
     ax.set_ylim(0, top * 1.15)
     ax.set_ylabel("score (x100)")
     ax.set_title("SplatTalk ablations (this run)")
@@ -244,8 +270,12 @@ def run(
     markdown_out: Path,
     chart_out: Path,
     report_only: bool = False,
+    experiments: Sequence[str] = (),
 ) -> dict[str, dict[str, dict[str, Any]]]:
-    """Queue and run the grid (unless `report_only`), then write the tables and the chart."""
+    """Queue and run the grid (unless `report_only`), then write the tables and the chart;
+    with `experiments` (report-only), those experiments' instead of the grid's."""
+    if experiments and not report_only:
+        raise InputError("--experiments", "names experiments to report: use it with --report-only")
     distinct_outputs(markdown_out, chart_out)
     TABLES.check(Path(markdown_out))  # before any experiment: a path not ours fails at once
     CHART.check(Path(chart_out))
@@ -254,16 +284,20 @@ def run(
     if not (Path(repo) / ".git").exists() or not (Path(repo) / "dvc.yaml").is_file():
         raise InputError(repo, "not a git repository with a dvc.yaml (ablate runs DVC experiments)")
     failure = None if report_only else queue_and_run(grid, Path(repo), params.jobs)
-    results = experiment_metrics(json.loads(dvc(["exp", "show", "--json"], Path(repo))))
-    results = {v.name: results[v.name] for v in grid if v.name in results}
+    names = list(experiments) or [v.name for v in grid]
+    show = json.loads(dvc(["exp", "show", "--json"], Path(repo)))
+    results = experiment_metrics(show, experiments)
+    results = {name: results[name] for name in names if name in results}
     if not results:
         if failure:
             raise InputError(repo, failure)
-        raise InputError(repo, "no ablate- experiments to report (run `splattalk ablate`)")
+        wanted = ", ".join(experiments) if experiments else "ablate-"
+        raise InputError(repo, f"no {wanted} experiments to report (run `splattalk ablate`)")
+    text = render_named(names, results) if experiments else render(grid, results, sampler)
     with atomic_path(markdown_out, TABLES) as tmp:
-        tmp.write_text(render(grid, results, sampler))
-    bar_chart(grid, results, chart_out)
-    missing = [v.name for v in grid if v.name not in results]
+        tmp.write_text(text)
+    bar_chart(names, results, chart_out)
+    missing = [name for name in names if name not in results]
     timer.summary(len(results), extra=f"-> {markdown_out}, {chart_out}")
     if failure:
         raise InputError(repo, failure)

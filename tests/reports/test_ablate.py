@@ -114,3 +114,24 @@ def test_outside_a_dvc_repository_is_an_error(tmp_path: Path):
         ablate.run(
             ablate.AblateParams(), "entropy", tmp_path, tmp_path / "a.md", tmp_path / "a.png"
         )
+
+
+def test_report_only_tabulates_experiments_chosen_by_name(fixtures, tmp_path, monkeypatch):
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    (tmp_path / "dvc.yaml").write_text("stages: {}\n")
+    show = (fixtures / "dvc_exp_show_ablate.json").read_text()
+    monkeypatch.setattr(ablate, "dvc", lambda args, repo: show)
+    md, png = tmp_path / "ablations.md", tmp_path / "ablations.png"
+    names = ["ablate-blocks-1", "mine"]
+    with pytest.raises(InputError, match="no results for mine"):
+        ablate.run(ablate.AblateParams(), "entropy", tmp_path, md, png, True, names)
+    text = md.read_text()
+    assert "## Experiments" in text and "| `ablate-blocks-1` | 0.0 |" in text
+    assert "ablate-sampler-fps" not in text and "missing experiments: mine." in text
+    assert "n/a (24 of 24 unscored)" in text  # the fixture's judge scored no reply
+
+
+def test_experiments_without_report_only_is_an_error(tmp_path: Path):
+    with pytest.raises(InputError, match="use it with --report-only"):
+        ablate.run(ablate.AblateParams(), "entropy", tmp_path, tmp_path / "a.md",
+                   tmp_path / "a.png", experiments=["mine"])  # fmt: skip
