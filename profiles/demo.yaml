@@ -181,6 +181,7 @@ lora:  # the optional finetune stage; when disabled it writes data/lora/disabled
   seed: 0
 
 train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values beside each
+  scene_list: data/synth/splits/scannetv2_train.txt  # the training split only; paper: ScanQA's training scenes
   steps: 120  # paper: 44700, where the released checkpoint stopped
   schedule_steps: null  # the one-cycle length, null = steps; paper: 300001 (the released config)
   context_views: 4  # paper: 100

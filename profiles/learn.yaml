@@ -181,6 +181,7 @@ lora:  # the optional finetune stage; when disabled it writes data/lora/disabled
   seed: 0
 
 train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values beside each
+  scene_list: null  # every store of --views: benchmarks/learning.py passes the training rooms' only
   steps: 3000  # learn profile: the codes keep improving (docs/learning.md)
   schedule_steps: null  # the one-cycle length, null = steps; paper: 300001 (the released config)
   context_views: 4  # paper: 100

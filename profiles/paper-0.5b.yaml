@@ -57,7 +57,7 @@ extract_tokens:
   # put that commit in revision (recorded in every token store).
   model: data/models/llava-onevision-qwen2-0.5b-ov-hf
   revision: null
-  dtype: auto  # bf16 on CUDA
+  dtype: float16  # as released (fp16); auto would be bf16 on CUDA
   batch_size: 64
   codec: zstd
   level: 1
@@ -112,7 +112,7 @@ select_tokens:
 answer:
   model: data/models/llava-onevision-qwen2-0.5b-ov-hf
   revision: null
-  dtype: auto
+  dtype: float16  # as released (fp16)
   datasets: [scanqa, sqa3d, msqa]
   split: val  # ScanQA is scored on val; SQA3D and MSQA on their test files (named below)
   files:
@@ -144,6 +144,7 @@ lora:  # SplatTalk zero-shot; `-S lora.enabled=true` gives -ScanQA-FT (split tra
   seed: 0
 
 train_splat:
+  scene_list: data/benchmarks/ScanQA_v1.0_train.json  # the scenes of ScanQA's training questions (docs/freesplat.md: the authors' list is not published)
   steps: 44700  # where training stops: the released checkpoint is step 44,700 (epoch=75-step=44700)
   schedule_steps: 300001  # the released config's max_steps: the one-cycle length (lr ~0.95e-4 at 44,700)
   context_views: 100

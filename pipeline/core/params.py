@@ -484,7 +484,7 @@ def override_value(kind: Any, text: Any) -> Any:
         return text
     try:
         return json.loads(text)
-    except ValueError:
+    except (ValueError, RecursionError):  # too deep to parse: reported as the text it is
         return text
 
 

@@ -70,7 +70,7 @@ class TrainAEParams:
     lr: float = param(1e-4, gt=0)
     weight_decay: float = param(0.01, ge=0)  # torch's AdamW default, kept by the released code
     # ours: cosine per token | released: per channel down the batch, as the released train.py
-    loss: str = param("ours", choices=tuple(LOSSES))
+    loss: str = param("ours", choices=tuple(LOSSES), released="released")
     batch_size: int = param(256, ge=2)  # per rank; BatchNorm needs two
     epochs: int = param(100, ge=1)
     frames_per_scene: int = param(20, ge=0)  # random frames per scene (released: 20); 0 = all
