@@ -1,6 +1,7 @@
 """3D Gaussians of a scene and their files: `data/gaussians/<scene>.parquet` and `.ply`.
 
-Parquet (docs/design.md): one row per Gaussian, float32 columns `x y z qw qx qy qz sx sy sz
+Parquet (docs/outputs.md): one row per Gaussian, `gaussian_id` int64 (the row index, the
+key `data/selected/<scene>.parquet` names), float32 columns `x y z qw qx qy qz sx sy sz
 opacity r g b` and `code` = fixed_size_list<float32>[C]; file metadata `scene_id`,
 `code_dim`, `model` (checkpoint hash) and whatever extra string pairs the writer adds
 (the exporter's resume `fingerprint`), and the row count and column hashes every reader
@@ -27,6 +28,7 @@ from pipeline.core.fingerprint import ply_comment
 from pipeline.core.integrity import DIGESTS_KEY
 
 SH_C0 = 0.28209479177387814  # the degree-0 real spherical harmonic, 1 / (2 sqrt(pi))
+ID_COLUMN = "gaussian_id"  # int64 row index, written first; files before it lack the column
 
 # Gaussians field -> its Parquet columns, in file order.
 COLUMNS: dict[str, tuple[str, ...]] = {
@@ -87,7 +89,8 @@ class GaussianTable:
 
 
 def _table(gaussians: GaussianTable, metadata: Mapping[str, str]) -> pa.Table:
-    arrays, fields = [], []
+    arrays = [pa.array(np.arange(len(gaussians), dtype=np.int64))]
+    fields = [pa.field(ID_COLUMN, pa.int64(), nullable=False)]
     for name, columns in COLUMNS.items():
         value = getattr(gaussians, name)
         if name == "codes":
@@ -127,7 +130,7 @@ def read_metadata(path: Path | str) -> dict[str, str]:
 def read_parquet(path: Path | str, fields: Iterable[str] | None = None) -> dict[str, np.ndarray]:
     """The `fields` (names of `Gaussians` fields; default all) of a Gaussians file as float32
     arrays, reading only their columns, each checked against its content hash;
-    `Gaussians(**read_parquet(path))` rebuilds all."""
+    `GaussianTable(**read_parquet(path))` rebuilds all."""
     path = Path(path)
     fields = list(COLUMNS if fields is None else fields)
     unknown = sorted(set(fields) - set(COLUMNS))
@@ -136,6 +139,19 @@ def read_parquet(path: Path | str, fields: Iterable[str] | None = None) -> dict[
     columns = [c for f in fields for c in COLUMNS[f]]
     table = read_verified(path, columns, "Gaussians file")
     return {name: _column_array(path, table, name) for name in fields}
+
+
+def read_gaussian_ids(path: Path | str) -> np.ndarray:
+    """The `gaussian_id` column (int64 [N], checked to be the row index 0..N-1); a file
+    written before the column existed is a one-line error saying to re-export it."""
+    path = Path(path)
+    if ID_COLUMN not in read_schema(path, "Gaussians file").names:
+        raise InputError(path, f"no {ID_COLUMN} column (older export: rerun export-gaussians)")
+    column = read_verified(path, [ID_COLUMN], "Gaussians file").column(ID_COLUMN)
+    ids = column.to_numpy()
+    if column.type != pa.int64() or not np.array_equal(ids, np.arange(len(ids))):
+        raise InputError(path, f"column {ID_COLUMN} is not the int64 row index 0..N-1")
+    return ids
 
 
 def _column_array(path: Path, table: pa.Table, name: str) -> np.ndarray:

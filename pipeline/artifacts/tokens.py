@@ -2,8 +2,8 @@
 
 tokens float16 [F, 729, D] chunked by frame   frame_ids int64 [F]
 attrs: model (hub id or path as given), revision, vision_feature_layer, grid [27, 27],
-       vision_feature_select_strategy, hidden_size, dtype (of the forward pass),
-       scene_id, fingerprint (resume identity), version
+       vision_feature_select_strategy, hidden_size, dtype ("float16", the stored tokens'),
+       compute_dtype (of the forward pass), scene_id, fingerprint (resume identity), version
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from pipeline.core.errors import InputError
 STORE_VERSION = 1
 TOKENS_PER_BLOCK = 729  # one 384x384 tile of LLaVA-OneVision: 27 x 27 tokens, one `<image>`
 CODECS = ("none", "zstd", "blosc-zstd", "blosc-lz4")
+TOKEN_DTYPE = "float16"  # what `tokens` holds, whatever dtype the VLM ran in
 
 
 def compressors(codec: str, level: int) -> Any:
@@ -53,7 +54,8 @@ def create_tokens(
     level: int,
 ) -> zarr.Array:
     """A new token store group at `path`; returns the empty `tokens` array to fill. Chunks
-    carry a checksum after the codec (`zarr_groups.create_array`); stamp the store when full."""
+    carry a checksum after the codec (`zarr_groups.create_array`); stamp the store when full.
+    The `dtype` attribute is set here to the array's, so that it cannot disagree."""
     group = zarr.open_group(path, mode="w", zarr_format=3)
     ids = create_array(group, "frame_ids", frame_ids.shape, "int64", (max(1, len(frame_ids)),))
     ids[...] = frame_ids
@@ -61,11 +63,11 @@ def create_tokens(
         group,
         "tokens",
         (n_frames, tokens_per_frame, dim),
-        "float16",
+        TOKEN_DTYPE,
         (1, tokens_per_frame, dim),
         compressors(codec, level),
     )
-    group.attrs.update({**attrs, "version": STORE_VERSION})
+    group.attrs.update({**attrs, "dtype": TOKEN_DTYPE, "version": STORE_VERSION})
     return tokens
 
 
@@ -96,7 +98,7 @@ def open_tokens(path: Path | str, dim: int | None = None, model: str | None = No
     path = Path(path)
     group, members = open_store(path, "token store", ("tokens", "frame_ids"))
     tokens, ids = members["tokens"], members["frame_ids"]
-    if str(tokens.dtype) != "float16" or tokens.ndim != 3:
+    if str(tokens.dtype) != TOKEN_DTYPE or tokens.ndim != 3:
         raise InputError(
             path / "tokens",
             f"expected float16 [F, T, D], found {tokens.dtype} {list(tokens.shape)}",

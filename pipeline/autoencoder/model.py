@@ -4,7 +4,8 @@ The 3D language field learns the C-dim codes; at question time `decode` maps cod
 to the LLM's token space. Saved as `model.safetensors` + `config.json` (nothing pickled).
 
 Later stages use three calls: `load_autoencoder(ae_dir)`, `model.encode(tokens)`,
-`model.decode(codes)`.
+`model.decode(codes)`; `decode_codes(ae_dir, codes)` does the last for numpy codes (a
+Gaussians file's `code` column) in one call.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from safetensors.torch import save_file
@@ -160,3 +162,19 @@ def load_autoencoder(ae_dir: Path | str, device: torch.device | str = "cpu") -> 
     except RuntimeError as err:  # wrong keys or shapes
         raise InputError(weights, f"weights do not match config.json ({first_line(err)})") from err
     return model.to(device).eval()
+
+
+def decode_codes(
+    ae_dir: Path | str, codes: np.ndarray, device: torch.device | str = "cpu"
+) -> np.ndarray:
+    """Codes [N, C] (rows of a Gaussians file's `code` column) -> the LLM's tokens [N, D]
+    float32, by the autoencoder in `ae_dir`; codes are decoded as given, not renormalised,
+    as `ask` and `answer` do."""
+    model = load_autoencoder(ae_dir, device)
+    codes = np.asarray(codes, dtype=np.float32)
+    if codes.ndim != 2 or codes.shape[1] != model.config.code_dim:
+        raise InputError(
+            ae_dir, f"codes are {list(codes.shape)}, it decodes [N, {model.config.code_dim}]"
+        )
+    with torch.no_grad():
+        return model.decode(torch.from_numpy(codes).to(device)).float().cpu().numpy()

@@ -3,7 +3,9 @@
 A quick look at what the 3D model learnt: the rendered colour beside the input frame, the
 rendered language codes projected onto their first three principal components (one PCA over
 all the previewed pixels, so colours agree between rows) and the rendered depth (inverse
-depth as grey, near is bright). The PNG carries its fingerprint as a text chunk for resume.
+depth as grey, near is bright). A black band on top names the columns in PIL's built-in
+bitmap font (not antialiased, no FreeType: the same pixels on every install). The PNG carries its fingerprint as a text chunk for
+resume.
 """
 
 from __future__ import annotations
@@ -11,11 +13,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from PIL import Image, PngImagePlugin
+from PIL import Image, ImageDraw, ImageFont, PngImagePlugin
 
 from pipeline.freesplat.render import Rendered
 
-PANELS = 4  # frame, rendered RGB, codes PCA, depth
+LABELS = ("frame", "rendered RGB", "codes PCA", "depth")  # the panels, left to right
+PANELS = len(LABELS)
+HEADER = 14  # pixels of the label band above the panels
 
 
 def unit_range(values: np.ndarray, axis: int | None = None) -> np.ndarray:
@@ -49,9 +53,22 @@ def depth_grey(depth: np.ndarray, alpha: np.ndarray) -> np.ndarray:
     return np.repeat(inverse[..., None], 3, axis=-1)
 
 
+def labelled(image: np.ndarray) -> np.ndarray:
+    """`image` uint8 [H, W, 3] of PANELS equal-width columns under a HEADER-pixel black band
+    with each column's label in white, cut at its column's edge."""
+    font, width = ImageFont.load_default_imagefont(), image.shape[1] // PANELS
+    bands = []
+    for label in LABELS:
+        band = Image.new("RGB", (width, HEADER))
+        ImageDraw.Draw(band).text((2, 1), label, fill=(255, 255, 255), font=font)
+        bands.append(np.asarray(band))
+    return np.concatenate([np.concatenate(bands, axis=1), image], axis=0)
+
+
 def preview_image(frames: np.ndarray, rendered: Rendered, scale: int) -> np.ndarray:
-    """uint8 [T * h * scale, 4 * w * scale, 3]: one row per view, panels upscaled by `scale`
-    (nearest neighbour). `frames` uint8 [T, h, w, 3] are the input views `rendered` shows."""
+    """uint8 [HEADER + T * h * scale, 4 * w * scale, 3]: the label band, then one row per view,
+    panels upscaled by `scale` (nearest neighbour). `frames` uint8 [T, h, w, 3] are the input
+    views `rendered` shows."""
     rgb = rendered.rgb.detach().cpu().numpy().clip(0, 1)
     codes = pca_rgb(rendered.codes.detach().cpu().numpy())
     depth = depth_grey(rendered.depth.detach().cpu().numpy(), rendered.alpha.cpu().numpy())
@@ -59,7 +76,7 @@ def preview_image(frames: np.ndarray, rendered: Rendered, scale: int) -> np.ndar
     rows = np.concatenate(panels, axis=2)  # [T, h, 4 w, 3]
     image = np.concatenate(list(rows), axis=0)  # [T h, 4 w, 3]
     image = np.round(image * 255).astype(np.uint8)
-    return image.repeat(scale, axis=0).repeat(scale, axis=1)
+    return labelled(image.repeat(scale, axis=0).repeat(scale, axis=1))
 
 
 def write_preview(path: Path, image: np.ndarray, fingerprint: str) -> None:

@@ -4,7 +4,8 @@ Without a region the scene's selected tokens are used, as in the answer stage. W
 region (`--near x,y,z --radius r`, or `--box x0,y0,z0,x1,y1,z1`) only Gaussians inside it
 are candidates: the selected ones that fall inside keep their order, then the region's
 other Gaussians by decreasing opacity fill the same token budget (n_blocks x 729), so a
-question like "what is here?" is about that place.
+question like "what is here?" is about that place. The reply says, beside the answer, how
+many Gaussians the region held and how many visual tokens and blocks the LLM was given.
 """
 
 from __future__ import annotations
@@ -77,8 +78,34 @@ def parse_region(
     return None
 
 
-def region_rows(sources: VisualSources, scene: str, region: Region) -> np.ndarray:
-    """Gaussian rows inside `region`, in the order above, at most the scene's token budget."""
+@dataclasses.dataclass(frozen=True)
+class Visual:
+    """The visual blocks of a question and, with a region, how many Gaussians it held."""
+
+    blocks: list[torch.Tensor]
+    region_gaussians: int | None = None
+
+    def summary(self) -> str:
+        """One line: the tokens and blocks used (and the region's Gaussians)."""
+        tokens = sum(len(b) for b in self.blocks)
+        plural = "" if len(self.blocks) == 1 else "s"
+        used = f"{tokens} visual tokens in {len(self.blocks)} block{plural}"
+        if self.region_gaussians is None:
+            return f"{used} (the scene's selection)"
+        return f"{used}, from a region holding {self.region_gaussians} Gaussians"
+
+
+@dataclasses.dataclass(frozen=True)
+class Reply:
+    """The model's answer and the visual input it was given."""
+
+    answer: str
+    visual: Visual
+
+
+def region_rows(sources: VisualSources, scene: str, region: Region) -> tuple[np.ndarray, int]:
+    """Gaussian rows inside `region`, in the order above, at most the scene's token budget,
+    and how many Gaussians the region holds."""
     chosen = sources.selected(scene)
     if chosen.sampler == FRAMES:
         raise InputError(chosen.path, "the frames baseline has no 3D positions to restrict")
@@ -91,19 +118,20 @@ def region_rows(sources: VisualSources, scene: str, region: Region) -> np.ndarra
     first = chosen.ids[inside[chosen.ids]]
     rest = np.setdiff1d(np.flatnonzero(inside), first)
     rest = rest[np.argsort(-fields["opacities"][rest], kind="stable")]
-    return np.concatenate([first, rest])[: chosen.n_blocks * TOKENS_PER_BLOCK]
+    rows = np.concatenate([first, rest])[: chosen.n_blocks * TOKENS_PER_BLOCK]
+    return rows, int(inside.sum())
 
 
 def scene_blocks(
     sources: VisualSources, scene: str, region: Region | None, device: torch.device
-) -> list[torch.Tensor]:
+) -> Visual:
     """The visual blocks for a question about `scene` (restricted to `region` when given)."""
     if region is None:
         sources.check(scene)
-        return sources.blocks(scene, device)
-    rows = region_rows(sources, scene, region)
+        return Visual(sources.blocks(scene, device))
+    rows, held = region_rows(sources, scene, region)
     path = gaussians_path(sources.gaussians_dir, scene)
-    return split_blocks(decoded_codes(path, rows, sources.decode, device))
+    return Visual(split_blocks(decoded_codes(path, rows, sources.decode, device)), held)
 
 
 def ask(
@@ -112,12 +140,13 @@ def ask(
     question: str,
     region: Region | None = None,
     instruction: str = "",
-) -> str:
-    """The model's answer to `question` about `scene`."""
+) -> Reply:
+    """The model's answer to `question` about `scene`, with the visual input it was given."""
     gaussians_path(answerer.sources.gaussians_dir, scene)
-    blocks = scene_blocks(answerer.sources, scene, region, answerer.vlm.device)
+    visual = scene_blocks(answerer.sources, scene, region, answerer.vlm.device)
     text = user_text(Question("ask", scene, question), instruction)
-    embeds = question_embeddings(answerer.vlm, text, blocks)
-    return answerer.vlm.generate_from_embeddings(
+    embeds = question_embeddings(answerer.vlm, text, visual.blocks)
+    answer = answerer.vlm.generate_from_embeddings(
         [embeds], answerer.params.max_new_tokens, use_cache=answerer.params.use_cache
     )[0]
+    return Reply(answer, visual)

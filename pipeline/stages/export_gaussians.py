@@ -51,7 +51,7 @@ from pipeline.freesplat.model import (
 from pipeline.freesplat.previews import preview_image, write_preview
 from pipeline.freesplat.render import render, sh_basis
 
-VERSION = 1
+VERSION = 2  # 2: the Parquet gained gaussian_id (older exports are rewritten)
 OUTPUT_SUFFIXES = (".parquet", ".ply", ".png")
 
 

@@ -164,7 +164,7 @@ def run(
                 "vision_feature_select_strategy": model.select_strategy,
                 "grid": list(model.grid),
                 "hidden_size": model.hidden_size,
-                "dtype": str(dtype).removeprefix("torch."),
+                "compute_dtype": str(dtype).removeprefix("torch."),
                 "scene_id": str(views.attrs.get("scene_id", scene)),
             }
             with atomic_path(target, STORE) as tmp:

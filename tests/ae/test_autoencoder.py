@@ -10,6 +10,7 @@ import pytest
 import torch
 import zarr
 
+import pipeline.autoencoder
 import pipeline.autoencoder.batches as token_loader
 from pipeline.artifacts.scannet import read_split
 from pipeline.artifacts.tokens import create_tokens, open_token_stores
@@ -17,6 +18,7 @@ from pipeline.autoencoder.batches import TokenLoader
 from pipeline.autoencoder.model import (
     Autoencoder,
     AutoencoderConfig,
+    decode_codes,
     load_autoencoder,
     reconstruction_loss,
     save_autoencoder,
@@ -99,6 +101,21 @@ def test_checkpoint_round_trip(tmp_path: Path):
         "config.json",
         "model.safetensors",
     ]
+
+
+def test_decode_codes_is_the_model_decode_on_raw_codes(tmp_path: Path):
+    torch.manual_seed(1)
+    model = Autoencoder(SMALL)
+    save_autoencoder(model, tmp_path / "ae")
+    codes = np.random.default_rng(0).normal(size=(12, 8)).astype(np.float32)  # not unit norm
+    decoded = decode_codes(tmp_path / "ae", codes)
+    with torch.no_grad():
+        expected = model.eval().decode(torch.from_numpy(codes)).numpy()
+    assert decoded.dtype == np.float32 and decoded.shape == (12, 16)
+    np.testing.assert_array_equal(decoded, expected)
+    assert decode_codes is pipeline.autoencoder.decode_codes
+    with pytest.raises(InputError, match=r"codes are \[12, 4\], it decodes \[N, 8\]"):
+        decode_codes(tmp_path / "ae", codes[:, :4])
 
 
 def test_checkpoint_that_does_not_match_its_config_is_one_line(tmp_path: Path):

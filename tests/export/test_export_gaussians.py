@@ -22,6 +22,7 @@ from pipeline.cli import app
 from pipeline.core.distributed import Shard
 from pipeline.core.errors import InputError
 from pipeline.freesplat.model import FreeSplat, save_model
+from pipeline.freesplat.previews import HEADER, labelled
 from pipeline.freesplat.render import sh_basis
 from pipeline.stages import export_gaussians
 from pipeline.stages.export_gaussians import ExportGaussiansParams, view_tensors, world_sh
@@ -99,9 +100,18 @@ def test_ply_has_the_standard_properties(exported, inputs):
 def test_previews_have_the_expected_size(exported):
     for scene in SCENES:
         with Image.open(exported / "previews" / f"{scene}.png") as image:
-            # 2 views a row each, 4 panels of 32 x 32 upscaled 3 times
-            assert image.size == (4 * 32 * 3, 2 * 32 * 3)
+            # the label band, then 2 views a row each, 4 panels of 32 x 32 upscaled 3 times
+            assert image.size == (4 * 32 * 3, HEADER + 2 * 32 * 3)
             assert image.mode == "RGB"
+
+
+def test_previews_label_their_columns_the_same_way_every_time():
+    image = np.zeros((64, 4 * 96, 3), np.uint8)
+    first, again = labelled(image), labelled(image)
+    assert first.shape == (HEADER + 64, 4 * 96, 3) and np.array_equal(first, again)
+    band = first[:HEADER].reshape(HEADER, 4, 96, 3)
+    assert all(band[:, i].max() == 255 for i in range(4))  # white text over each column
+    assert not first[HEADER:].any()
 
 
 def test_a_rerun_skips_and_a_preview_change_redraws_only_previews(tmp_path, exported, inputs):
@@ -114,7 +124,7 @@ def test_a_rerun_skips_and_a_preview_change_redraws_only_previews(tmp_path, expo
     for path, stamp in stamps.items():
         assert (path.stat().st_mtime_ns == stamp) == (path.suffix != ".png"), path
     with Image.open(tmp_path / "previews" / f"{SCENES[0]}.png") as image:
-        assert image.size == (4 * 32, 2 * 32)
+        assert image.size == (4 * 32, HEADER + 2 * 32)
 
 
 def test_shards_and_stale_scenes(tmp_path, inputs):

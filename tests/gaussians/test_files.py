@@ -17,11 +17,13 @@ from pipeline.artifacts.gaussians import (
     SH_C0,
     GaussianTable,
     ply_properties,
+    read_gaussian_ids,
     read_metadata,
     read_parquet,
     write_parquet,
     write_ply,
 )
+from pipeline.artifacts.tables import write_table
 from pipeline.core.errors import InputError
 
 SCALARS = ["x", "y", "z", "qw", "qx", "qy", "qz", "sx", "sy", "sz", "opacity", "r", "g", "b"]
@@ -39,7 +41,8 @@ def written(tmp_path, make_gaussians):
 def test_schema_and_metadata(written):
     path, _ = written
     schema = pq.read_schema(path)
-    assert schema.names == [*SCALARS, "code"]
+    assert schema.names == ["gaussian_id", *SCALARS, "code"]
+    assert schema.field("gaussian_id").type == pa.int64()
     assert all(schema.field(c).type == pa.float32() for c in SCALARS)
     assert schema.field("code").type == pa.list_(pa.float32(), 16)
     metadata = read_metadata(path)
@@ -76,10 +79,27 @@ def test_only_some_fields_and_columns(written):
 def test_pandas_reads_it(written):
     path, gaussians = written
     frame = pd.read_parquet(path)
-    assert list(frame.columns) == [*SCALARS, "code"]
+    assert list(frame.columns) == ["gaussian_id", *SCALARS, "code"]
+    assert np.array_equal(frame["gaussian_id"].to_numpy(), np.arange(1500))
     assert frame["opacity"].dtype == np.float32
     assert np.array_equal(frame[["x", "y", "z"]].to_numpy(), gaussians.means)
     assert np.array_equal(frame["code"].iloc[7], gaussians.codes[7])
+
+
+def test_gaussian_ids_are_the_row_index(written):
+    path, _ = written
+    ids = read_gaussian_ids(path)
+    assert ids.dtype == np.int64 and np.array_equal(ids, np.arange(1500))
+
+
+def test_a_file_without_gaussian_ids_still_reads_but_has_no_ids(tmp_path, written):
+    path, gaussians = written
+    old = tmp_path / "old.parquet"
+    table = pq.read_table(path).drop_columns(["gaussian_id"])
+    write_table(old, table)
+    assert np.array_equal(read_parquet(old, ["means"])["means"], gaussians.means)
+    with pytest.raises(InputError, match="no gaussian_id column"):
+        read_gaussian_ids(old)
 
 
 def test_same_gaussians_same_bytes(tmp_path, written):

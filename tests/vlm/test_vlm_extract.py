@@ -53,7 +53,8 @@ def test_round_trip_matches_the_model(tiny_dir: Path, views_dir: Path, tmp_path:
         attrs = store.attrs
         assert attrs["grid"] == [27, 27] and attrs["vision_feature_layer"] == -1
         assert attrs["model"] == str(tiny_dir) and attrs["revision"] is None
-        assert attrs["scene_id"] == scene and attrs["dtype"] == "float32"
+        assert attrs["scene_id"] == scene and attrs["dtype"] == "float16"
+        assert attrs["compute_dtype"] == "float32"  # the CPU forward pass; stored as float16
     assert not list(out.glob(".*"))  # no temporaries left
 
 
