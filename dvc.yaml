@@ -319,17 +319,24 @@ stages:
       - data/lora
       - ${score.judge}
       - pipeline/stages/evaluate.py
+      - pipeline/stages/select_tokens.py
       - pipeline/artifacts/gaussians.py
       - pipeline/artifacts/qa.py
+      - pipeline/artifacts/scene_files.py
       - pipeline/artifacts/selected.py
       - pipeline/artifacts/tables.py
       - pipeline/artifacts/tokens.py
       - pipeline/artifacts/trained_scenes.py
       - pipeline/artifacts/zarr_groups.py
+      - pipeline/autoencoder
       - pipeline/core
       - pipeline/metrics
+      - pipeline/selection/samplers.py
       - pipeline/vlm/checkpoints.py
+      - pipeline/vlm/answerer.py
+      - pipeline/vlm/lora.py
       - pipeline/vlm/model.py
+      - pipeline/vlm/prompting.py
       - pipeline/vlm/text_lm.py
     params:
       - score
