@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import errno
-import hashlib
 import io
 import shutil
 from pathlib import Path
@@ -20,15 +19,14 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import torch
+from cli_harness import digest, error_line
 from freesplat.wall import tiny_params, write_scene
 from PIL import Image
 from scannet_factory import make_scene
-from typer.testing import CliRunner
 
 from pipeline.artifacts.gaussians import read_parquet
 from pipeline.artifacts.views import read_views
 from pipeline.autoencoder.model import Autoencoder, AutoencoderConfig, save_autoencoder
-from pipeline.cli import app
 from pipeline.core.errors import InputError
 from pipeline.core.params import SECTIONS
 from pipeline.freesplat.data import open_scene
@@ -39,28 +37,6 @@ from pipeline.stages import make_tiny_vlm as tiny_vlm
 SCENES = ("scene0000_00", "scene0001_00")
 SAMPLE = sample_frames.SampleFramesParams(count=3, vlm_size=384)
 CORPUS = "What colour is the chair? red\nHow many tables are there? two\n" * 20
-runner = CliRunner()
-
-
-def digest(root: Path) -> dict[str, str]:
-    """Every file under `root` (hidden ones too) by relative path -> SHA-256."""
-    return {
-        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(root.rglob("*"))
-        if p.is_file()
-    }
-
-
-def error_line(args: list[str]) -> str:
-    """Run a command that must fail on bad input: exit 2, no traceback, and its last stderr
-    line the one-line error; returns that line without the `splattalk <cmd>: error: ` part."""
-    result = runner.invoke(app, args)
-    assert result.exit_code == 2, result.output
-    assert "Traceback" not in result.output
-    line = result.stderr.strip().splitlines()[-1]
-    prefix = f"splattalk {args[0]}: error: "
-    assert line.startswith(prefix), result.stderr
-    return line.removeprefix(prefix)
 
 
 @pytest.fixture(scope="module")
@@ -252,7 +228,8 @@ def test_flipped_bytes_in_a_gaussians_file_are_one_line_and_rebuilt(walls: Path,
     shutil.copytree(walls / "gaussians", root / "gaussians")
     shutil.copytree(walls / "previews", root / "previews")
     path = root / "gaussians" / "wall0001_00.parquet"
-    column = pq.ParquetFile(path).metadata.row_group(0).column(0)  # x: the fps sampler reads it
+    column = pq.ParquetFile(path).metadata.row_group(0).column(1)  # x: the fps sampler reads it
+    assert column.path_in_schema == "x"  # after gaussian_id
     flip(path, column.data_page_offset + column.total_compressed_size // 2)
     line = error_line(["select-tokens", "--gaussians", str(root / "gaussians"), "--out",
                        str(root / "selected"), "--sampler", "fps", "--params",
