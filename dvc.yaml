@@ -319,7 +319,6 @@ stages:
       - data/lora
       - ${score.judge}
       - pipeline/stages/evaluate.py
-      - pipeline/stages/select_tokens.py
       - pipeline/artifacts/gaussians.py
       - pipeline/artifacts/qa.py
       - pipeline/artifacts/scene_files.py
@@ -331,6 +330,7 @@ stages:
       - pipeline/autoencoder
       - pipeline/core
       - pipeline/metrics
+      - pipeline/selection/params.py
       - pipeline/selection/samplers.py
       - pipeline/vlm/checkpoints.py
       - pipeline/vlm/answerer.py

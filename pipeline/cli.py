@@ -546,8 +546,8 @@ def evaluate_command(
     from pipeline.core.params import load_section
     from pipeline.metrics.score import ScoreParams
     from pipeline.metrics.tables import RunSettings
+    from pipeline.selection.params import SelectTokensParams
     from pipeline.stages import evaluate
-    from pipeline.stages.select_tokens import SelectTokensParams
     from pipeline.vlm.answerer import AnswerParams
     from pipeline.vlm.lora import LoraParams
 

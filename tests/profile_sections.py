@@ -12,13 +12,13 @@ from pipeline.artifacts.selected import SamplerParam
 from pipeline.artifacts.user_data import DataRoots, SceneSelection
 from pipeline.core.params import field_specs, from_mapping
 from pipeline.metrics.score import ScoreParams
+from pipeline.selection.params import SelectTokensParams
 from pipeline.stages.ablate import AblateParams
 from pipeline.stages.encode_targets import EncodeTargetsParams
 from pipeline.stages.export_gaussians import ExportGaussiansParams
 from pipeline.stages.extract_tokens import ExtractTokensParams
 from pipeline.stages.pretrain_tiny_vlm import PretrainTinyVLMParams
 from pipeline.stages.sample_frames import SampleFramesParams
-from pipeline.stages.select_tokens import SelectTokensParams
 from pipeline.stages.train_ae import TrainAEParams
 from pipeline.stages.train_splat import TrainSplatParams
 from pipeline.synth.params import SynthParams

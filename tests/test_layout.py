@@ -170,11 +170,6 @@ def test_no_stage_module_imports_another():
     assert stage_imports(ROOT) == {}
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="cli.py's evaluate reads SelectTokensParams from pipeline.stages.select_tokens; "
-    "it is to move to a library module (select_tokens.py is being edited elsewhere)",
-)
 def test_no_command_imports_another_commands_stage():
     assert foreign_stage_imports(ROOT) == {}
 

@@ -33,33 +33,12 @@ from pipeline.core.distributed import resolve_device
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, identity, is_done
 from pipeline.core.ownership import STAMPED_FILE
-from pipeline.core.params import check, param, seed_param
+from pipeline.core.params import check
 from pipeline.core.progress import StageTimer, track
 from pipeline.selection import samplers
+from pipeline.selection.params import SelectTokensParams
 
 VERSION = 2  # 2: ties in the entropy ranking broken by row index (samplers.ranked)
-ORDERS = ("score", "spatial")
-
-
-@dataclasses.dataclass
-class SelectTokensParams:
-    """`select_tokens` section of params.yaml (the sampler is the top-level key `sampler`)."""
-
-    n_blocks: int = param(44, ge=1)  # blocks of 729 tokens, one per <image> (paper: 44)
-    # score (descending, as the paper) | spatial
-    order: str = param("score", choices=ORDERS, released="score")
-    seed: int = seed_param()  # fps start, random, density (mixed with the scene id), frames draws
-    chunk: int = param(8192, ge=1)  # Gaussians decoded per forward pass (entropy): ~ chunk x D
-    # entropy arithmetic: fp32 (exact) | released (fp16 as released: NaN rows ranked first)
-    entropy_precision: str = param("fp32", choices=samplers.PRECISIONS, released="released")
-    fps_height: int = param(7, ge=1)  # KD-tree height of fpsample's bucket FPS
-    neighbours: int = param(10, ge=1)  # density: mean distance to this many nearest centres
-    # density rows: score (by descending density) | draw (in draw order, as released)
-    density_order: str = param("score", choices=samplers.DENSITY_ORDERS, released="draw")
-    # the 2D baseline's frames: spaced (evenly) | random (torch.randperm from `seed`, as released)
-    frames_pick: str = param("spaced", choices=samplers.FRAME_PICKS, released="random")
-
-
 def input_identity(path: Path, code_dim: int | None) -> str:
     """What a scene's selection depends on in its input: a token store's identity, or a
     Gaussians file's `fingerprint` metadata (its SHA-256 where it has none). `code_dim`,

@@ -7,7 +7,6 @@ truncation, a removed manifest): `is_done` says no, the reader or the rerun says
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -15,9 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from cli_harness import digest, runner
+from cli_harness import error_line as one_line_error
 from freesplat.test_released import small_ae_checkpoint
 from released_weights import lightning_checkpoint, rule_state, small_encoder_keys
-from typer.testing import CliRunner
 
 from pipeline.artifacts.gaussians import GaussianTable, write_ply
 from pipeline.cli import app
@@ -28,26 +28,9 @@ from pipeline.core.fingerprint import damage, is_done, stamp_store, write_sideca
 from pipeline.core.ownership import FRESH, OutputKind, distinct_outputs, json_with
 from pipeline.stages import import_checkpoint
 
-runner = CliRunner()
-
-
-def digest(root: Path) -> dict[str, str]:
-    """Every file under `root`, hidden ones too, by relative path -> SHA-256."""
-    return {
-        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(root.rglob("*"))
-        if p.is_file()
-    }
-
 
 def error_line(args: list[str]) -> str:
-    """Exit 2, no traceback, one stderr line; that line without its `splattalk <cmd>: error: `."""
-    result = runner.invoke(app, args)
-    assert result.exit_code == 2, result.output
-    assert "Traceback" not in result.output
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, result.stderr
-    return lines[0].removeprefix(f"splattalk {args[0]}: error: ")
+    return one_line_error(args, only_line=True)
 
 
 def users_folder(path: Path) -> Path:
