@@ -114,7 +114,7 @@ train_ae:  # one autoencoder over the training scenes: D -> C on the unit sphere
 encode_targets:
   batch_frames: 16  # frames per forward pass
 
-score:  # splattalk score and the evaluate stage (README "Scoring")
+score:  # splattalk score and the evaluate stage (docs/scoring.md)
   protocol: leo  # leo | chatscene | scanqa (ScanQA / SQA3D; MSQA always uses LLM-Match)
   prediction_field: prediction
   judge: models/tiny-llava-ov-2d  # MSQA LLM-Match judge; MSR3D used GPT-4o
@@ -154,7 +154,7 @@ answer:
             "v1_balanced_sqa_annotations_{split}_scannetv2.json"]
     msqa: ["msqa_scannet_{split}.json"]
   # Our protocol (the tables'); the released protocol is instructions: {}, max_new_tokens:
-  # 1024 and postprocess: released (README, "Answer protocols")
+  # 1024 and postprocess: released (docs/stages.md, "Answer protocols")
   instructions:  # text after the question
     scanqa: Answer the question using a single word or phrase.
     sqa3d: Answer the question using a single word or phrase.
@@ -216,7 +216,7 @@ train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values besi
   threads: 1  # torch intra-op threads (0 = torch default); paper widths: 0
   seed: 0
 
-released:  # the authors' trained models in place of training (README "Using the released checkpoints")
+released:  # the authors' trained models in place of training (docs/paper_run.md, "Using the released checkpoints")
   splattalk_ckpt: released/none  # the 3D model's Lightning .ckpt; released/none = train from scratch
   autoencoder_pth: released/none  # best_ckpt.pth; released/none = train-ae trains from scratch
 

@@ -16,7 +16,7 @@ synth:
 
 sample_frames:
   count: 100  # the paper's 100 context views
-  pool: 0  # every usable frame, as released (train-splat draws from them; README "Frame pool")
+  pool: 0  # every usable frame, as released (train-splat draws from them; docs/paper_run.md, "Frame pool")
   seed: 0
   vlm_size: 384
   splat_height: 32
@@ -180,7 +180,7 @@ train_splat:
   threads: 0
   seed: 0
 
-released:  # the authors' trained models in place of training (README "Using the released checkpoints")
+released:  # the authors' trained models in place of training (docs/paper_run.md, "Using the released checkpoints")
   splattalk_ckpt: released/none  # the 3D model's Lightning .ckpt; released/none = train from scratch
   autoencoder_pth: released/none  # best_ckpt.pth; released/none = train-ae trains from scratch
 

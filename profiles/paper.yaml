@@ -1,7 +1,7 @@
 # The paper's setting end to end (SplatTalk, ICCV 2025): LLaVA-OV-7B, the user's ScanNet scenes
 # and benchmark files, 100 views at 32x32, C = 256, 44 blocks of 729 tokens, the released
-# model mode and answer protocol. `splattalk profile paper` makes this params.yaml; README
-# "Running the paper's setting" lists what to put where. No stage writes under the roots.
+# model mode and answer protocol. `splattalk profile paper` makes this params.yaml;
+# docs/paper_run.md ("Running the paper's setting") lists what to put where. No stage writes under the roots.
 
 # The user's data (each must exist: synth / make-tiny-vlm stop with a line naming the param).
 scenes_root: data/scannet/scans  # SensReader exports: <scene>/color, depth, pose, intrinsic
@@ -17,7 +17,7 @@ synth:
 
 sample_frames:
   count: 100  # the paper's 100 context views
-  pool: 0  # every usable frame, as released (train-splat draws from them; README "Frame pool")
+  pool: 0  # every usable frame, as released (train-splat draws from them; docs/paper_run.md, "Frame pool")
   seed: 0
   vlm_size: 384
   splat_height: 32
@@ -181,7 +181,7 @@ train_splat:
   threads: 0
   seed: 0
 
-released:  # the authors' trained models in place of training (README "Using the released checkpoints")
+released:  # the authors' trained models in place of training (docs/paper_run.md, "Using the released checkpoints")
   splattalk_ckpt: released/none  # the 3D model's Lightning .ckpt; released/none = train from scratch
   autoencoder_pth: released/none  # best_ckpt.pth; released/none = train-ae trains from scratch
 

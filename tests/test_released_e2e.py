@@ -1,4 +1,4 @@
-"""README "Using the released checkpoints", as written: released-layout checkpoints (the
+"""docs/paper_run.md "Using the released checkpoints", as written: released-layout checkpoints (the
 parity tests' weight rule, at widths that fit the demo: tokens D = 64 -> C = 16, the 3D
 model's feature slot 16) go into `released/`, the `released` params name them, `dvc repro`
 runs the DAG on them (train-ae and train-splat adopt them, nothing trains) and leaves

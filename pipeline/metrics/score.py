@@ -3,7 +3,7 @@
 `score(...)` returns the docs/design.md metric keys (values x100, plus `n`) with the protocol and
 bookkeeping; the CLI and the `evaluate` stage both call it, `run` also writes the JSON file.
 
-Protocols for ScanQA / SQA3D (see README "Scoring"): `leo` (LEO's cleaning and sequential
+Protocols for ScanQA / SQA3D (docs/scoring.md): `leo` (LEO's cleaning and sequential
 matcher, n-gram scores without a tokenizer), `chatscene` (period strip + LEO's cleaning,
 "prediction in answers" EM, PTB-tokenized n-grams) and `scanqa` (the ScanQA script: raw-string
 EM@1, PTB-tokenized n-grams). MSQA is scored by LLM-Match with a judge model.

@@ -194,7 +194,7 @@ def render(results: dict[str, dict[str, Any]], settings: RunSettings, split: str
         "",
         f"This run answered the `{split}` split ({counts})"
         + (": a smoke test on the demo's synthetic rooms" if smoke else "")
-        + f"; scoring protocols: {protocols} (README, Scoring)."
+        + f"; scoring protocols: {protocols} (docs/scoring.md)."
         + (" Its numbers check that the pipeline runs end to end; they are not a result of "
            "SplatTalk and cannot be compared with the paper's." if smoke else ""),
         "",
