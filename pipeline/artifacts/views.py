@@ -37,9 +37,10 @@ class Views:
         if self.context is None:
             self.context = np.arange(len(self.frame_ids), dtype=np.int64)
 
-    def context_views(self) -> Views:
-        """The context rows only (what export-gaussians feeds the model), as a store of them."""
-        rows = self.context
+    def context_views(self, first: int = 0) -> Views:
+        """The context rows only (what export-gaussians feeds the model), as a store of them,
+        in ascending order from the `first`-th, wrapping round (the order they are fused)."""
+        rows = np.roll(self.context, -first)
         return dataclasses.replace(
             self,
             frame_ids=self.frame_ids[rows],

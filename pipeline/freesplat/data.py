@@ -44,6 +44,9 @@ class Frames:
         return Frames(**{k: None if v is None else v.to(device) for k, v in moved.items()})
 
 
+CODE_BOXES = ("crop", "full")
+
+
 def crop_codes(codes: Tensor, crop: tuple[float, float, float, float], size: tuple[int, int]):
     """codes [F, g, g, C] over the full frame -> [F, h, w, C] bilinear over `crop` [x0,y0,x1,y1].
 
@@ -77,6 +80,9 @@ class SceneStore:
     rgb: zarr.Array  # [F, h, w, 3] uint8, a chunk a frame
     codes: zarr.Array  # [F, g, g, C] float16, a chunk a frame
     depth: zarr.Array | None  # [F, h, w] float32
+    # The box the 27 x 27 codes are resampled over for the targets: `crop`, the RGB's field
+    # of view (ours), or `full`, the whole frame stretched over the crop (as released)
+    code_box: str = "crop"
 
     @property
     def n_frames(self) -> int:
@@ -106,7 +112,8 @@ class SceneStore:
         code_maps = None
         if codes:
             raw = load(self.codes, self.targets_path).float()
-            code_maps = crop_codes(raw, self.crop, self.size)[index].to(device)
+            box = self.crop if self.code_box == "crop" else (0.0, 0.0, 1.0, 1.0)
+            code_maps = crop_codes(raw, box, self.size)[index].to(device)
         want_depth = depth and self.depth is not None
         rows_t = torch.from_numpy(unique)[index]
         return Frames(

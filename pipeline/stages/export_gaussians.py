@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import zlib
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
@@ -36,7 +37,7 @@ from pipeline.core.distributed import Shard, device_for_rank
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, is_done
 from pipeline.core.ownership import STAMPED_FILE, distinct_outputs
-from pipeline.core.params import check, param
+from pipeline.core.params import check, fingerprint_values, param
 from pipeline.core.progress import StageTimer, track
 from pipeline.core.torch_setup import set_torch_threads
 from pipeline.freesplat import gaussian_head
@@ -55,6 +56,9 @@ VERSION = 2  # 2: the Parquet gained gaussian_id (older exports are rewritten)
 OUTPUT_SUFFIXES = (".parquet", ".ply", ".png")
 
 
+VIEW_ORDERS = ("ascending", "released")
+
+
 @dataclasses.dataclass
 class ExportGaussiansParams:
     """The `export_gaussians` section of params.yaml: the previews, and PTF's thresholds at
@@ -66,6 +70,18 @@ class ExportGaussiansParams:
     # None: the model's own (released: 0.05 and 0.1 m)
     fusion_rel_threshold: float | None = param(None, ge=0, released=None)
     fusion_abs_threshold: float | None = param(None, ge=0, released=None)  # metres
+    # the context views fused in ascending order (ascending) | from a random one, wrapping
+    # round (released: its linspace from a random start)
+    view_order: str = param("ascending", choices=VIEW_ORDERS, released="released",
+                            quiet_default=True)  # fmt: skip
+
+
+def first_view(params: ExportGaussiansParams, scene_id: str, n_views: int) -> int:
+    """Which context view fusion starts from: 0, or (released) one drawn from a generator
+    seeded with the scene id's CRC32, uniform over the views."""
+    if params.view_order == "ascending":
+        return 0
+    return int(np.random.default_rng(zlib.crc32(scene_id.encode())).integers(n_views))
 
 
 def load_splat_model(folder: Path, device: torch.device) -> tuple[SplatModel, str]:
@@ -183,12 +199,12 @@ def run(
             scene = path.stem
             views = read_views(path, vlm=False)
             check_views(path, views)
-            views = views.context_views()
+            views = views.context_views(first_view(params, scene, len(views.context)))
             expected = fingerprint(  # the fusion overrides only when set: old exports stay done
                 VERSION, model_hash, views.frame_ids, views.rgb, views.K, views.c2w,
                 *([fusion] if fusion else []),
             )
-            expected_preview = fingerprint(expected, dataclasses.asdict(params))
+            expected_preview = fingerprint(expected, fingerprint_values(params))
             target, ply = out / f"{scene}.parquet", out / f"{scene}.ply"
             preview = previews_dir / f"{scene}.png"
             table_done = is_done(target, expected) and is_done(ply, expected)

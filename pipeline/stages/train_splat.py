@@ -44,12 +44,13 @@ from pipeline.core.distributed import mean_over_ranks, process_group
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, identity
 from pipeline.core.ownership import distinct_outputs, json_with
-from pipeline.core.params import check, from_mapping, param, seed_param
+from pipeline.core.params import check, fingerprint_values, from_mapping, param, seed_param
 from pipeline.core.progress import StageTimer, console, track
 from pipeline.core.torch_setup import seed_everything, set_torch_threads
 from pipeline.freesplat.checkpoint import latest_state, load_checkpoint, save_checkpoint
 from pipeline.freesplat.config import FreeSplatConfig
 from pipeline.freesplat.data import (
+    CODE_BOXES,
     VIEW_SAMPLERS,
     Frames,
     SceneStore,
@@ -99,6 +100,9 @@ class TrainSplatParams:
     # The scenes to train on: a ScanNet split file (.txt) or a ScanQA question file (.json);
     # null = every views store that has targets. The DAG needs it set (it is a dependency).
     scene_list: str | None = None
+    # the code targets: over the RGB's field of view (crop) | the full 27 x 27 grid stretched
+    # over the crop, so targets and renders disagree at the sides (full, as released)
+    code_targets: str = param("crop", choices=CODE_BOXES, released="full", quiet_default=True)
 
     def __post_init__(self) -> None:
         """Nested sections given as mappings in Python (params files are built by
@@ -142,7 +146,8 @@ def training_scenes(
         only = read_scene_list(listing)
         if skip_missing:
             only = keep_present(only, views_dir, listing, "train-splat")
-    scenes = open_scenes(views_dir, targets_dir, only, where=listing)
+    scenes = [dataclasses.replace(s, code_box=params.code_targets)
+              for s in open_scenes(views_dir, targets_dir, only, where=listing)]  # fmt: skip
     console.print(f"train-splat: training on {len(scenes)} scene(s) of "
                   f"{listing or views_dir} (ids sha256 {scene_ids_sha256(scenes)[:12]})",
                   highlight=False)  # fmt: skip
@@ -170,7 +175,7 @@ def run_fingerprint(params: TrainSplatParams, scenes: list[SceneStore]) -> str:
     """What a checkpoint must match to be resumed: params that change training, the data (each
     store's stamp, or its content hash when unstamped) and the code. `schedule_steps` counts
     only when set, so a null one keeps the fingerprints (and checkpoints) made before it."""
-    values = dataclasses.asdict(params)
+    values = fingerprint_values(params)
     for name in ("checkpoint_every", "keep_checkpoints", "eval_targets", "threads"):
         values.pop(name)
     if params.schedule_steps is None:
