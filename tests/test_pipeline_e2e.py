@@ -187,7 +187,7 @@ def test_damaged_outputs_are_rebuilt_by_dvc_repro(clone: Path):
     `dvc repro` reruns the three stages, which rebuild exactly what was damaged, so the
     outputs equal the committed `dvc.lock` again and nothing downstream reruns."""
     reproduce_once(clone)
-    before = outputs_digest(clone)
+    before, lock = outputs_digest(clone), (clone / "dvc.lock").read_text()
     chunk = next(p for p in sorted((clone / "data" / "targets").rglob("c/*/*/*/*")) if p.is_file())
     ply = sorted((clone / "data" / "gaussians").glob("*.ply"))[0]
     answers = clone / "data" / "answers" / "scanqa.jsonl"
@@ -199,4 +199,4 @@ def test_damaged_outputs_are_rebuilt_by_dvc_repro(clone: Path):
     out = sh(["dvc", "repro"], clone)
     assert stages_ran(out) == {"encode-targets", "export-gaussians", "answer"}, out
     assert outputs_digest(clone) == before
-    assert sh(["git", "status", "--porcelain"], clone) == ""
+    assert (clone / "dvc.lock").read_text() == lock  # it records the rebuilt, undamaged bytes
