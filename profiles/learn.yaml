@@ -42,6 +42,7 @@ sample_frames:
   vlm_size: 384  # LLaVA-OneVision SigLIP input, 384 x 384
   splat_height: 32  # paper: 32 x 32
   splat_width: 32
+  resize: ours  # splat images: one LANCZOS resize, cx shifted by the crop (paper: released)
 
 make_tiny_vlm:  # the demo's randomly initialised LLaVA-OneVision (paper: LLaVA-OV-7B)
   enabled: true  # false (real profiles): checks the model directories, writes disabled.json
@@ -128,6 +129,7 @@ export_gaussians:  # the model takes the views store's context views (paper: 100
   threads: 1  # torch intra-op threads (0 = torch default); paper/GPU: 0
   fusion_rel_threshold: 0.3  # PTF at export fuses when |z - depth| < max(rel x depth, abs);
   fusion_abs_threshold: 0.1  # null = the model's own (0.05, 0.1 m as released; docs/learning.md)
+  view_order: ascending  # context views fused in ascending order; paper: released (from a random one)
 
 sampler: entropy  # entropy (paper) | fps | random | density | frames; `dvc exp run -S sampler=fps`
 
@@ -182,6 +184,7 @@ lora:  # the optional finetune stage; when disabled it writes data/lora/disabled
 
 train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values beside each
   scene_list: null  # every store of --views: benchmarks/learning.py passes the training rooms' only
+  code_targets: crop  # code targets over the RGB's field of view; paper: full (as released)
   steps: 3000  # learn profile: the codes keep improving (docs/learning.md)
   schedule_steps: null  # the one-cycle length, null = steps; paper: 300001 (the released config)
   context_views: 4  # paper: 100

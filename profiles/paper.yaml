@@ -22,6 +22,7 @@ sample_frames:
   vlm_size: 384
   splat_height: 32
   splat_width: 32
+  resize: released  # official: bicubic to 640 x 480, LANCZOS to 43 x 32, crop; cx, cy of the full frame
 
 make_tiny_vlm:
   enabled: false  # checks the model directories below, writes only disabled.json
@@ -96,6 +97,7 @@ export_gaussians:
   threads: 0
   fusion_rel_threshold: null
   fusion_abs_threshold: null
+  view_order: released  # fused from a random context view, wrapping round, as released
 
 sampler: entropy
 
@@ -146,6 +148,7 @@ lora:  # SplatTalk zero-shot; `-S lora.enabled=true` gives -ScanQA-FT (split tra
 
 train_splat:
   scene_list: data/benchmarks/ScanQA_v1.0_train.json  # the scenes of ScanQA's training questions (docs/freesplat.md: the authors' list is not published)
+  code_targets: full  # the whole 27 x 27 code grid stretched over the crop, as released
   steps: 44700  # where training stops: the released checkpoint is step 44,700 (epoch=75-step=44700)
   schedule_steps: 300001  # the released config's max_steps: the one-cycle length (lr ~0.95e-4 at 44,700)
   context_views: 100

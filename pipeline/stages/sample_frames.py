@@ -6,7 +6,8 @@ or `pool` frames; the context views are `count` of the pool's rows, uniform from
 random start (with `pool: 0` they are the frames a `pool: count` store holds). For each
 frame it writes the whole frame squash-resized to the VLM's input size (as
 LLaVA-OneVision's processor does) and the splat-model input: resized so that it covers
-the splat size, centre-cropped, with the intrinsics moved along.
+the splat size, centre-cropped, with the intrinsics moved along (`resize: released`: the
+official preprocessing instead, `CropGeometry.released`).
 """
 
 from __future__ import annotations
@@ -25,10 +26,13 @@ from pipeline.artifacts.views import Views, write_views
 from pipeline.core.atomic import atomic_path, output_root, prune_stale
 from pipeline.core.fingerprint import file_sha256, fingerprint, is_done, stamp_store
 from pipeline.core.ownership import STORE
-from pipeline.core.params import check, param, seed_param
+from pipeline.core.params import check, fingerprint_values, param, seed_param
 from pipeline.core.progress import StageTimer, console, track
 
 STORE_VERSION = 2
+RESIZES = ("ours", "released")
+RELEASED_FRAME = (640, 480)  # the official first resizes every colour frame to this (bicubic)
+RELEASED_MARGIN = 1.015  # the official crop shim's over-scale before its centre crop
 
 
 @dataclasses.dataclass
@@ -42,6 +46,8 @@ class SampleFramesParams:
     vlm_size: int = param(384, ge=1)  # LLaVA-OneVision's SigLIP input (384 x 384)
     splat_height: int = param(32, ge=1)  # the splat model's input (32 x 32 in the paper)
     splat_width: int = param(32, ge=1)
+    # splat images: ours (one LANCZOS resize, cx shifted by the crop) or the official's
+    resize: str = param("ours", choices=RESIZES, released="released", quiet_default=True)
 
     def relations(self) -> list[tuple[bool, str]]:
         return [
@@ -54,7 +60,10 @@ class SampleFramesParams:
 
 @dataclasses.dataclass(frozen=True)
 class CropGeometry:
-    """Resize a (W, H) frame to (rw, rh), then keep the box (x0, y0) + (w, h)."""
+    """Resize a (W, H) frame to (rw, rh), then keep the box (x0, y0) + (w, h).
+
+    With `frame` (the official's geometry) a colour frame is first resized to `frame` with
+    PIL bicubic, and the principal point stays where it is in the full frame, normalised."""
 
     rw: int
     rh: int
@@ -62,6 +71,7 @@ class CropGeometry:
     y0: int
     w: int
     h: int
+    frame: tuple[int, int] | None = None
 
     @classmethod
     def cover(cls, source: tuple[int, int], w: int, h: int) -> CropGeometry:
@@ -71,14 +81,32 @@ class CropGeometry:
         rw, rh = max(w, round(sw * scale)), max(h, round(sh * scale))
         return cls(rw, rh, (rw - w) // 2, (rh - h) // 2, w, h)
 
+    @classmethod
+    def released(cls, w: int, h: int) -> CropGeometry:
+        """The official crop shim: `RELEASED_FRAME` scaled by 1.015 times the cover scale,
+        sizes rounded, and its centred w x h box (whatever the source size)."""
+        fw, fh = RELEASED_FRAME
+        scale = max(RELEASED_MARGIN * h / fh, RELEASED_MARGIN * w / fw)
+        rw, rh = round(fw * scale), round(fh * scale)
+        return cls(rw, rh, (rw - w) // 2, (rh - h) // 2, w, h, RELEASED_FRAME)
+
+    @classmethod
+    def for_resize(cls, resize: str, source: tuple[int, int], w: int, h: int) -> CropGeometry:
+        """The geometry `sample_frames.resize` names."""
+        return cls.released(w, h) if resize == "released" else cls.cover(source, w, h)
+
     def intrinsics(self, K: np.ndarray, source: tuple[int, int]) -> np.ndarray:
         """Pixel intrinsics of the cropped image (continuous pixel coordinates, centres at +0.5)."""
         sx, sy = self.rw / source[0], self.rh / source[1]
         out = K.copy()
         out[0] *= sx
         out[1] *= sy
-        out[0, 2] -= self.x0
-        out[1, 2] -= self.y0
+        if self.frame is None:
+            out[0, 2] -= self.x0
+            out[1, 2] -= self.y0
+        else:  # the official keeps cx / W and cy / H, of the full frame, for the crop
+            out[0, 2] = K[0, 2] / source[0] * self.w
+            out[1, 2] = K[1, 2] / source[1] * self.h
         return out
 
     def normalised_box(self) -> tuple[float, float, float, float]:
@@ -92,6 +120,13 @@ class CropGeometry:
     def apply(self, img: Image.Image, resample: Image.Resampling) -> Image.Image:
         resized = img.resize((self.rw, self.rh), resample)
         return resized.crop((self.x0, self.y0, self.x0 + self.w, self.y0 + self.h))
+
+    def apply_color(self, img: Image.Image) -> Image.Image:
+        """The splat image of a colour frame: through `frame` (bicubic) first, if set, then
+        LANCZOS (uint8 throughout, as the official's PIL round trip: 255 * (v / 255) is v)."""
+        if self.frame is not None:
+            img = img.resize(self.frame, Image.Resampling.BICUBIC)
+        return self.apply(img, Image.Resampling.LANCZOS)
 
 
 def choose_frames(n_usable: int, count: int, seed: int, scene_id: str) -> np.ndarray:
@@ -115,13 +150,15 @@ def choose_pool(n_usable: int, params: SampleFramesParams, scene_id: str):
 def sample_scene(scene: SceneIndex, params: SampleFramesParams) -> Views:
     """Decode the pool of `scene` (indexed with `min_frames=params.count`)."""
     picks, context = choose_pool(len(scene.frame_ids), params, scene.scene_id)
-    crop = CropGeometry.cover(scene.color_size, params.splat_width, params.splat_height)
+    crop = CropGeometry.for_resize(
+        params.resize, scene.color_size, params.splat_width, params.splat_height
+    )
     vlm_size = (params.vlm_size, params.vlm_size)
     rgb_vlm, rgb, depth = [], [], []
     for frame_id in scene.frame_ids[picks]:
         color = read_color(scene, int(frame_id))
         rgb_vlm.append(np.asarray(color.resize(vlm_size, Image.Resampling.BICUBIC)))
-        rgb.append(np.asarray(crop.apply(color, Image.Resampling.LANCZOS)))
+        rgb.append(np.asarray(crop.apply_color(color)))
         if scene.has_depth:
             metres = Image.fromarray(read_depth(scene, int(frame_id)))
             depth.append(np.asarray(crop.apply(metres, Image.Resampling.NEAREST)))
@@ -151,7 +188,7 @@ def scene_fingerprint(scene: SceneIndex, params: SampleFramesParams) -> str:
         files += [scene.depth_path(int(i)) for i in picks]
     return fingerprint(
         STORE_VERSION,
-        dataclasses.asdict(params),
+        fingerprint_values(params),
         scene.scene_id,
         scene.frame_ids,
         scene.c2w,
