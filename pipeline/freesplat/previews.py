@@ -4,8 +4,8 @@ A quick look at what the 3D model learnt: the rendered colour beside the input f
 rendered language codes projected onto their first three principal components (one PCA over
 all the previewed pixels, so colours agree between rows) and the rendered depth (inverse
 depth as grey, near is bright). A black band on top names the columns in PIL's built-in
-bitmap font (not antialiased, no FreeType: the same pixels on every install). The PNG carries its fingerprint as a text chunk for
-resume.
+bitmap font (not antialiased, no FreeType: the same pixels on every install). The PNG
+carries its fingerprint as a text chunk for resume.
 """
 
 from __future__ import annotations
