@@ -50,7 +50,9 @@ def params_for(args: argparse.Namespace) -> dict:
     params["answer"]["files"] = {}  # synth's QA files: the released names, split val
     params["train_ae"]["epochs"] = args.ae_epochs
     splat = params["train_splat"]
-    splat |= {"steps": args.splat_steps, "checkpoint_every": args.splat_steps}
+    splat |= {"steps": args.splat_steps, "checkpoint_every": args.splat_steps,
+              "scene_list": "user/qa/ScanQA_v1.0_train.json"}  # synth's training questions
+
     splat["model"]["pretrained"] = False
     if args.small:  # the demo's widths and sizes: the same code path on a CPU
         demo = yaml.safe_load((profiles / "demo.yaml").read_text())
@@ -63,6 +65,9 @@ def params_for(args: argparse.Namespace) -> dict:
             demo["train_splat"] | extra | {"steps": args.splat_steps, "pct_start": 0.5}
         )
         params["train_splat"]["model"] = demo["train_splat"]["model"] | model
+        params["train_splat"]["scene_list"] = splat["scene_list"]
+        for section in ("extract_tokens", "answer"):  # float16 as released is for the GPU
+            params[section]["dtype"] = "auto"
         params["sample_frames"]["count"] = 4
         params["answer"]["max_new_tokens"] = 4
     return params

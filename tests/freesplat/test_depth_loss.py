@@ -11,6 +11,7 @@ import zarr
 from freesplat.wall import tiny_params, write_scene
 
 from pipeline.core.errors import InputError
+from pipeline.core.fingerprint import stamp_store
 from pipeline.freesplat.losses import LossWeights, SplatLoss, log_depth_l1
 from pipeline.stages import train_splat
 
@@ -43,6 +44,7 @@ def test_the_depth_loss_needs_views_with_depth(tmp_path):
     views, targets = write_scene(tmp_path)
     store = views / "wall0000_00.zarr"
     del zarr.open_group(store, mode="r+")["depth"]
+    stamp_store(store, "wall wall0000_00")  # a finished store without depth, as an RGB-only scan
     params = tiny_params(steps=20)
     params = dataclasses.replace(params, loss=LossWeights(depth=1.0))
     with pytest.raises(InputError, match="needs the views' depth"):
