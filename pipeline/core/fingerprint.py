@@ -94,9 +94,10 @@ def sidecar_problem(path: Path) -> str | None:
     recorded = sidecar(path).read_text(errors="replace").splitlines()[1:2]
     if not recorded:
         return "its sidecar records no line count and content hash"
-    if recorded[0] != lines_digest(path):
-        found, expected = lines_digest(path).split()[0], recorded[0].split()[0]
-        return f"{found} lines, its sidecar records {expected}, or other bytes (damaged)"
+    found = lines_digest(path)
+    if recorded[0] != found:
+        lines, expected = found.split()[0], recorded[0].split()[0]
+        return f"{lines} lines, its sidecar records {expected}, or other bytes (damaged)"
     return None
 
 

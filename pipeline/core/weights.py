@@ -84,10 +84,14 @@ class InertUnpickler(pickle.Unpickler):
     torch's own weights-only allow-list, and anything else is `Inert`. The standard
     unpickler calls and builds only what this returns, so nothing outside that list runs."""
 
-    def find_class(self, module: str, name: str) -> Any:
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
         from torch._weights_only_unpickler import _get_allowed_globals
 
-        return _get_allowed_globals().get(f"{module}.{name}", Inert)
+        super().__init__(*args, **kwargs)
+        self.allowed = _get_allowed_globals()  # built once per file, not per global
+
+    def find_class(self, module: str, name: str) -> Any:
+        return self.allowed.get(f"{module}.{name}", Inert)
 
 
 def _inert_load(stream: Any, **kwargs: Any) -> Any:

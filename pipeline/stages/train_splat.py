@@ -80,7 +80,7 @@ class TrainSplatParams:
     steps: int = param(300_001, ge=1)  # where training stops (released max_steps)
     # The one-cycle schedule's length; null = `steps`. Paper: 300001, stopped at `steps` 44700
     # (the released checkpoint is step 44,700 of the released 300,001-step schedule).
-    schedule_steps: int | None = param(None, ge=1)
+    schedule_steps: int | None = param(None, ge=1, quiet_default=True)
     context_views: int = param(100, ge=1)
     target_views: int = param(100, ge=1)
     # draw from the pool (as released) | context
@@ -156,8 +156,8 @@ def training_scenes(
 
 def scene_ids_sha256(scenes: list[SceneStore]) -> str:
     """SHA-256 of the sorted scene ids, one a line: which scenes a model was trained on."""
-    return hashlib.sha256("".join(f"{s}\n" for s in sorted(x.scene_id for x in scenes)).encode()
-                          ).hexdigest()  # fmt: skip
+    ids = "".join(f"{scene_id}\n" for scene_id in sorted(s.scene_id for s in scenes))
+    return hashlib.sha256(ids.encode()).hexdigest()
 
 
 def check_intact(scenes: list[SceneStore]) -> None:
@@ -178,8 +178,6 @@ def run_fingerprint(params: TrainSplatParams, scenes: list[SceneStore]) -> str:
     values = fingerprint_values(params)
     for name in ("checkpoint_every", "keep_checkpoints", "eval_targets", "threads"):
         values.pop(name)
-    if params.schedule_steps is None:
-        values.pop("schedule_steps")
     data = [(s.scene_id, s.n_frames, s.code_dim, s.context.tolist(), identity(s.views_path),
              identity(s.targets_path)) for s in scenes]  # fmt: skip
     return fingerprint(values, data, code_identity())
