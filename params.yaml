@@ -39,7 +39,6 @@ sample_frames:
   count: 16  # context views (export-gaussians' model input); paper: 100
   pool: 0  # frames kept, uniform: 0 = every usable frame (train-splat draws from them)
   seed: 0
-  vlm_size: 384  # LLaVA-OneVision SigLIP input, 384 x 384
   splat_height: 32  # paper: 32 x 32
   splat_width: 32
   resize: ours  # splat images: one LANCZOS resize, cx shifted by the crop (paper: released)

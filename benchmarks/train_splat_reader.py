@@ -122,7 +122,6 @@ def write_pool(root: Path, scenes: int, frames: int, code_dim: int) -> None:
         K = np.repeat(np.array([[30.0, 0, 16], [0, 30, 16], [0, 0, 1]])[None], frames, 0)
         views = Views(
             scene_id=name, frame_ids=np.arange(frames, dtype=np.int64), c2w=c2w, K=K,
-            rgb_vlm=np.zeros((frames, 4, 4, 3), np.uint8),
             rgb=rng.integers(0, 256, (frames, 32, 32, 3), dtype=np.uint8),
             source_size=(40, 32), crop=(0.1, 0.0, 0.9, 1.0),
             depth=rng.uniform(0.5, 5, (frames, 32, 32)).astype(np.float32),

@@ -18,7 +18,6 @@ sample_frames:
   count: 100  # the paper's 100 context views
   pool: 0  # every usable frame, as released (train-splat draws from them; docs/paper_run.md, "Frame pool")
   seed: 0
-  vlm_size: 384
   splat_height: 32
   splat_width: 32
   resize: released  # official: bicubic to 640 x 480, LANCZOS to 43 x 32, crop; cx, cy of the full frame

@@ -28,7 +28,7 @@ def test_every_stage_has_help(stage: str):
 def test_summary_line_and_seed_override(tmp_path: Path):
     make_scene(tmp_path / "scenes" / "scene0001_00", n_frames=12)
     params = tmp_path / "params.yaml"
-    params.write_text("sample_frames:\n  count: 3\n  vlm_size: 16\n  seed: 0\nscenes: {}\n")
+    params.write_text("sample_frames:\n  count: 3\n  seed: 0\nscenes: {}\n")
     picks = {}
     for seed in (0, 1, 2):
         out = tmp_path / f"views{seed}"

@@ -85,7 +85,7 @@ def test_dvc_repro_on_the_released_checkpoints_then_status_is_clean(clone: Path)
     scenes = sorted((clone / "data" / "views").glob("*.zarr"))
     assert len(scenes) == 2
     for store in scenes:
-        views = read_views(store, vlm=False).context_views()
+        views = read_views(store).context_views()
         rgb = torch.from_numpy(views.rgb).permute(0, 3, 1, 2).float() / 255  # uint8 [F, h, w, 3]
         K, c2w = (torch.from_numpy(a).float() for a in (views.K, views.c2w))
         with torch.no_grad():

@@ -50,7 +50,7 @@ def test_a_scene_with_full_code_targets_samples_the_whole_grid(tmp_path: Path):
 def test_released_fusion_starts_at_a_seeded_view_and_wraps_round(tmp_path: Path):
     context = np.array([2, 5, 9, 11])
     write_scene(tmp_path, "wall0000_00", frames=12, code_dim=8, context=context)
-    views = read_views(tmp_path / "views" / "wall0000_00.zarr", vlm=False)
+    views = read_views(tmp_path / "views" / "wall0000_00.zarr")
     assert first_view(ExportGaussiansParams(), "wall0000_00", 4) == 0
     released = ExportGaussiansParams(view_order="released")
     starts = {first_view(released, f"scene{i:04d}_00", 4) for i in range(40)}

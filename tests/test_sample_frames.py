@@ -15,7 +15,7 @@ from pipeline.core.errors import InputError
 from pipeline.core.params import check
 from pipeline.stages.sample_frames import CropGeometry, SampleFramesParams, choose_frames, run
 
-PARAMS = SampleFramesParams(count=4, pool=4, seed=3, vlm_size=24, splat_height=8, splat_width=8)
+PARAMS = SampleFramesParams(count=4, pool=4, seed=3, splat_height=8, splat_width=8)
 
 
 def tree_digest(root: Path) -> dict[str, str]:
@@ -47,12 +47,12 @@ def test_store_follows_the_contract(scenes: Path, tmp_path: Path):
     group = open_views(tmp_path / "views" / "scene0001_00.zarr")
     views = read_views(tmp_path / "views" / "scene0001_00.zarr")
     assert views.scene_id == "scene0001_00" and group.attrs["source_size"] == [64, 48]
-    assert views.rgb_vlm.shape == (4, 24, 24, 3) and views.rgb.shape == (4, 8, 8, 3)
+    assert views.rgb.shape == (4, 8, 8, 3) and "rgb_vlm" not in group  # the VLM reads the scan
     assert views.depth is not None and views.depth.shape == (4, 8, 8)
     assert views.frame_ids.dtype == np.int64 and views.c2w.shape == (4, 4, 4)
     # frame i is grey 10*i outside its top-left quarter; depth is 1 m + 0.1 m * i
     for k, frame_id in enumerate(views.frame_ids):
-        assert abs(int(views.rgb_vlm[k, -1, -1, 0]) - 10 * frame_id) <= 2
+        assert abs(int(views.rgb[k, -1, -1, 0]) - 10 * frame_id) <= 2
         np.testing.assert_allclose(views.depth[k, -1, -1], 1.0 + 0.1 * frame_id, rtol=1e-6)
     # a 64x48 frame covering 8x8: resized to 11x8 and cropped at x0 = 1
     assert views.crop == pytest.approx((1 / 11, 0.0, 9 / 11, 1.0))
@@ -68,7 +68,7 @@ def test_intrinsics_follow_the_crop(tmp_path: Path):
     pixels = np.zeros((100, 200, 3), np.uint8)
     pixels[int(v) - 6 : int(v) + 6, int(u) - 6 : int(u) + 6] = 255
     Image.fromarray(pixels).save(scene / "color" / "0.jpg", quality=100)
-    params = SampleFramesParams(count=1, vlm_size=16, splat_height=40, splat_width=40)
+    params = SampleFramesParams(count=1, splat_height=40, splat_width=40)
     run(params, scene.parent, tmp_path / "views")
     views = read_views(tmp_path / "views" / "scene0003_00.zarr")
     u2, v2 = (views.K[0] @ point)[:2] / point[2]
@@ -108,8 +108,8 @@ def test_the_pool_keeps_every_usable_frame_and_marks_the_context(scenes: Path, t
     pooled = SampleFramesParams(**{**PARAMS.__dict__, "pool": 0})
     run(pooled, scenes, tmp_path / "all")
     small = read_views(tmp_path / "small" / "scene0001_00.zarr")
-    full = read_views(tmp_path / "all" / "scene0001_00.zarr", vlm=False)
-    assert full.frame_ids.tolist() == list(range(9)) and full.rgb_vlm is None
+    full = read_views(tmp_path / "all" / "scene0001_00.zarr")
+    assert full.frame_ids.tolist() == list(range(9))
     assert small.context.tolist() == [0, 1, 2, 3]
     context = full.context_views()
     assert context.frame_ids.tolist() == small.frame_ids.tolist()

@@ -35,7 +35,7 @@ def scene(tmp_path: Path) -> Path:
 
 
 def sampled(scene: Path, out: Path, resize: str) -> Views:
-    params = SampleFramesParams(count=1, vlm_size=16, resize=resize)  # 32 x 32 splat images
+    params = SampleFramesParams(count=1, resize=resize)  # 32 x 32 splat images
     run(params, scene.parent, out)
     return read_views(out / f"{scene.name}.zarr")
 

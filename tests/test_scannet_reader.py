@@ -20,7 +20,7 @@ from pipeline.cli import app
 def run_sample_frames(scenes: Path, out: Path, count: int = 6):
     params = scenes.parent / "params.yaml"
     params.write_text(
-        f"sample_frames:\n  count: {count}\n  vlm_size: 16\n  splat_height: 8\n  splat_width: 8\n"
+        f"sample_frames:\n  count: {count}\n  splat_height: 8\n  splat_width: 8\n"
         "scenes: {}\n"
     )
     args = [

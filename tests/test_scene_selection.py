@@ -48,7 +48,7 @@ def test_split_files_choose_the_scenes_and_a_missing_one_is_named(user: Path):
 
 def test_sample_frames_skips_and_counts_absent_scenes(user: Path):
     params = user / "params.yaml"
-    params.write_text("sample_frames:\n  count: 2\n  vlm_size: 16\nscenes:\n  missing: skip\n")
+    params.write_text("sample_frames:\n  count: 2\nscenes:\n  missing: skip\n")
     roots = ["--scenes-root", str(user / "scans"), "--splits-root", str(user / "splits")]
     args = ["sample-frames", *roots, "--params", str(params)]
     result = runner.invoke(app, [*args, "--out", str(user / "views")])
@@ -57,7 +57,7 @@ def test_sample_frames_skips_and_counts_absent_scenes(user: Path):
     assert sorted(p.name for p in (user / "views").iterdir()) == [
         "scene0000_00.zarr", "scene0011_00.zarr",
     ]  # fmt: skip
-    params.write_text("sample_frames:\n  count: 2\n  vlm_size: 16\nscenes: {}\n")
+    params.write_text("sample_frames:\n  count: 2\nscenes: {}\n")
     failed = runner.invoke(app, [*args, "--out", str(user / "views2")])
     assert failed.exit_code == 2 and "scene0011_01: scene listed in" in failed.output
     assert not (user / "views2").exists()

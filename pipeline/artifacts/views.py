@@ -1,9 +1,14 @@
 """The views store `data/views/<scene>.zarr`: the frame pool of one scene (docs/design.md).
 
 frame_ids int64 [F]   c2w float64 [F,4,4]   K float64 [F,3,3] (intrinsics of `rgb`)
-rgb_vlm uint8 [F,Hv,Wv,3]   rgb uint8 [F,h,w,3]   depth float32 [F,h,w] (optional, metres)
+rgb uint8 [F,h,w,3]   depth float32 [F,h,w] (optional, metres)
 context int64 [V]: ascending rows of the scene's V context views (export's model input)
-attrs: scene_id, source_size [W,H], crop [x0,y0,x1,y1] (normalised box of `rgb` in the frame)
+attrs: scene_id, source_size [W,H], crop [x0,y0,x1,y1] (normalised box of `rgb` in the frame),
+       scan_digest (the scan manifest's digest of the scan the frames were decoded from)
+
+The VLM's input frames are not stored: extract-tokens and encode-targets decode the frames
+they need from the scan itself (`pipeline.artifacts.vlm_frames`), which at ScanNet's size
+saves about 0.4 MB a frame (384 x 384 x 3) over every frame of the pool.
 """
 
 from __future__ import annotations
@@ -26,7 +31,6 @@ class Views:
     frame_ids: np.ndarray
     c2w: np.ndarray
     K: np.ndarray
-    rgb_vlm: np.ndarray | None  # None when read with `vlm=False`
     rgb: np.ndarray
     source_size: tuple[int, int]
     crop: tuple[float, float, float, float]
@@ -46,20 +50,18 @@ class Views:
             frame_ids=self.frame_ids[rows],
             c2w=self.c2w[rows],
             K=self.K[rows],
-            rgb_vlm=None if self.rgb_vlm is None else self.rgb_vlm[rows],
             rgb=self.rgb[rows],
             depth=None if self.depth is None else self.depth[rows],
             context=np.arange(len(rows), dtype=np.int64),
         )
 
 
-def _expected(f: int, vlm: tuple[int, int], splat: tuple[int, int]) -> dict[str, tuple]:
-    """Array name -> (dtype, shape) for F frames, VLM size (Hv, Wv) and splat size (h, w)."""
+def _expected(f: int, splat: tuple[int, int]) -> dict[str, tuple]:
+    """Array name -> (dtype, shape) for F frames and splat size (h, w)."""
     return {
         "frame_ids": ("int64", (f,)),
         "c2w": ("float64", (f, 4, 4)),
         "K": ("float64", (f, 3, 3)),
-        "rgb_vlm": ("uint8", (f, *vlm, 3)),
         "rgb": ("uint8", (f, *splat, 3)),
         "depth": ("float32", (f, *splat)),
     }
@@ -73,7 +75,6 @@ def write_views(path: Path, views: Views, attrs: dict) -> None:
         "frame_ids": views.frame_ids,
         "c2w": views.c2w,
         "K": views.K,
-        "rgb_vlm": views.rgb_vlm,
         "rgb": views.rgb,
         "context": views.context,
     }
@@ -95,15 +96,14 @@ def write_views(path: Path, views: Views, attrs: dict) -> None:
 def open_views(path: Path | str) -> zarr.Group:
     """Open a views store read-only, checking every array's dtype and shape against the contract."""
     path = Path(path)
-    required = ("frame_ids", "c2w", "K", "rgb_vlm", "rgb", "context")
+    required = ("frame_ids", "c2w", "K", "rgb", "context")
     group, members = open_store(path, "views store", required)
     for key in ("scene_id", "source_size", "crop"):
         if key not in group.attrs:
             raise InputError(path, f"views store lacks the attribute '{key}'")
     f = members["frame_ids"].shape[0]
-    vlm = tuple(members["rgb_vlm"].shape[1:3])
     splat = tuple(members["rgb"].shape[1:3])
-    for name, (dtype, shape) in _expected(f, vlm, splat).items():
+    for name, (dtype, shape) in _expected(f, splat).items():
         if name not in members:
             continue
         array = members[name]
@@ -121,21 +121,15 @@ def open_views(path: Path | str) -> zarr.Group:
     return group
 
 
-def read_views(path: Path | str, vlm: bool = True) -> Views:
-    """Load a views store into memory; `vlm=False` leaves out `rgb_vlm` (the 384^2 frames,
-    by far the largest array, which only extract-tokens reads)."""
+def read_views(path: Path | str) -> Views:
+    """Load a views store into memory."""
     group = open_views(path)
-    members = {
-        name: read(array, store=path)
-        for name, array in group.arrays()
-        if vlm or name != "rgb_vlm"
-    }
+    members = {name: read(array, store=path) for name, array in group.arrays()}
     return Views(
         scene_id=str(group.attrs["scene_id"]),
         frame_ids=members["frame_ids"],
         c2w=members["c2w"],
         K=members["K"],
-        rgb_vlm=members.get("rgb_vlm"),
         rgb=members["rgb"],
         source_size=tuple(group.attrs["source_size"]),
         crop=tuple(group.attrs["crop"]),

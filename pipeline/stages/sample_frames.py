@@ -4,10 +4,10 @@ finite pose, and the `count` context views among them.
 The pool is every usable frame (`pool: 0`, what the released training draws its views from)
 or `pool` frames; the context views are `count` of the pool's rows, uniform from a seeded
 random start (with `pool: 0` they are the frames a `pool: count` store holds). For each
-frame it writes the whole frame squash-resized to the VLM's input size (as
-LLaVA-OneVision's processor does) and the splat-model input: resized so that it covers
-the splat size, centre-cropped, with the intrinsics moved along (`resize: released`: the
-official preprocessing instead, `CropGeometry.released`).
+frame it writes the splat-model input: resized so that it covers the splat size,
+centre-cropped, with the intrinsics moved along (`resize: released`: the official
+preprocessing instead, `CropGeometry.released`). The VLM's 384 x 384 input is not stored:
+the stages that run the VLM decode it from the scan (`pipeline.artifacts.vlm_frames`).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from pipeline.core.ownership import STORE
 from pipeline.core.params import check, fingerprint_values, param, seed_param
 from pipeline.core.progress import StageTimer, console, track
 
-STORE_VERSION = 2
+STORE_VERSION = 3
 RESIZES = ("ours", "released")
 RELEASED_FRAME = (640, 480)  # the official first resizes every colour frame to this (bicubic)
 RELEASED_MARGIN = 1.015  # the official crop shim's over-scale before its centre crop
@@ -43,7 +43,6 @@ class SampleFramesParams:
     # frames kept, uniform: 0 = every usable frame (as released)
     pool: int = param(0, ge=0, released=0)
     seed: int = seed_param()  # random start of the uniform grids, per scene
-    vlm_size: int = param(384, ge=1)  # LLaVA-OneVision's SigLIP input (384 x 384)
     splat_height: int = param(32, ge=1)  # the splat model's input (32 x 32 in the paper)
     splat_width: int = param(32, ge=1)
     # splat images: ours (one LANCZOS resize, cx shifted by the crop) or the official's
@@ -153,11 +152,9 @@ def sample_scene(scene: SceneIndex, params: SampleFramesParams) -> Views:
     crop = CropGeometry.for_resize(
         params.resize, scene.color_size, params.splat_width, params.splat_height
     )
-    vlm_size = (params.vlm_size, params.vlm_size)
-    rgb_vlm, rgb, depth = [], [], []
+    rgb, depth = [], []
     for frame_id in scene.frame_ids[picks]:
         color = read_color(scene, int(frame_id))
-        rgb_vlm.append(np.asarray(color.resize(vlm_size, Image.Resampling.BICUBIC)))
         rgb.append(np.asarray(crop.apply_color(color)))
         if scene.has_depth:
             metres = Image.fromarray(read_depth(scene, int(frame_id)))
@@ -168,7 +165,6 @@ def sample_scene(scene: SceneIndex, params: SampleFramesParams) -> Views:
         frame_ids=scene.frame_ids[picks],
         c2w=scene.c2w[picks],
         K=np.repeat(K[None], len(picks), axis=0),
-        rgb_vlm=np.stack(rgb_vlm),
         rgb=np.stack(rgb),
         source_size=scene.color_size,
         crop=crop.normalised_box(),

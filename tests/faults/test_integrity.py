@@ -35,7 +35,7 @@ from pipeline.stages import encode_targets, export_gaussians, extract_tokens, sa
 from pipeline.stages import make_tiny_vlm as tiny_vlm
 
 SCENES = ("scene0000_00", "scene0001_00")
-SAMPLE = sample_frames.SampleFramesParams(count=3, vlm_size=384)
+SAMPLE = sample_frames.SampleFramesParams(count=3)
 CORPUS = "What colour is the chair? red\nHow many tables are there? two\n" * 20
 
 
@@ -58,7 +58,7 @@ def chain(tmp_path_factory: pytest.TempPathFactory) -> Path:
         encode_targets.EncodeTargetsParams(), root / "tokens", root / "ae", root / "targets", "cpu"
     )
     (root / "params.yaml").write_text(
-        "sample_frames:\n  count: 3\n  vlm_size: 384\n"
+        "sample_frames:\n  count: 3\n"
         "extract_tokens:\n  batch_size: 2\nencode_targets: {}\n"
     )
     return root
@@ -96,9 +96,9 @@ def encode_args(root: Path) -> list[str]:
 def test_deleted_views_chunk_is_named_and_rebuilt(chain: Path, tmp_path: Path):
     root = copy(chain, tmp_path, "views", "models")
     store = root / "views" / f"{SCENES[1]}.zarr"
-    (store / "rgb_vlm" / "c" / "1" / "0" / "0" / "0").unlink()
+    (store / "rgb" / "c" / "1" / "0" / "0" / "0").unlink()
     assert error_line(extract_args(root)) == (
-        f"{store}: damaged views store: array 'rgb_vlm' lacks chunk c/1/0/0/0 "
+        f"{store}: damaged views store: array 'rgb' lacks chunk c/1/0/0/0 "
         "(deleted or never written)"
     )
     assert [p.name for p in (root / "tokens2").iterdir()] == [f"{SCENES[0]}.zarr"]  # finished
@@ -154,9 +154,9 @@ def test_a_deleted_array_is_not_done(chain: Path, tmp_path: Path):
 def test_flipped_bytes_in_a_views_chunk_fail_their_checksum(chain: Path, tmp_path: Path):
     root = copy(chain, tmp_path, "views", "models")
     store = root / "views" / f"{SCENES[0]}.zarr"
-    flip(store / "rgb_vlm" / "c" / "0" / "0" / "0" / "0", 40)
+    flip(store / "rgb" / "c" / "0" / "0" / "0" / "0", 40)
     line = error_line(extract_args(root))
-    assert line == f"{store}: array 'rgb_vlm' chunk c/0/0/0/0 fails its CRC32C checksum (damaged)"
+    assert line == f"{store}: array 'rgb' chunk c/0/0/0/0 fails its CRC32C checksum (damaged)"
     with pytest.raises(InputError, match="checksum"):
         read_views(store)
 

@@ -92,7 +92,6 @@ SAMPLE = ["sample-frames", "--scenes-root", "scenes", "--out", "views"]
         ('count: "16"', 'count must be an integer >= 1, not "16"'),
         ("count: 0", "count must be an integer >= 1, not 0"),
         ("splat_height: 0", "splat_height must be an integer >= 1, not 0"),
-        ("vlm_size: 0", "vlm_size must be an integer >= 1, not 0"),
         ('seed: "abc"', f'seed must be {SEED_RANGE}, not "abc"'),
         ("seed: -1", f"seed must be {SEED_RANGE}, not -1"),
         ("cuont: 3", "unknown parameter(s) cuont (line 2; did you mean count?)"),

@@ -98,7 +98,7 @@ def scenes(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def sample_args(scenes: Path, root: Path, *extra: str) -> list[str]:
-    text = "sample_frames:\n  count: 2\n  vlm_size: 16\nscenes:\n  splits: [val]\n"
+    text = "sample_frames:\n  count: 2\nscenes:\n  splits: [val]\n"
     return ["sample-frames", "--scenes-root", str(scenes), "--out", str(root / "views"),
             "--params", str(params(root, text)), *extra]  # fmt: skip
 
@@ -239,7 +239,7 @@ def test_json_nested_too_deep_is_one_line_in_other_readers(tmp_path: Path):
 
 
 def test_a_zarr_json_nested_too_deep_is_one_line(tmp_path: Path, scenes: Path):
-    sample_frames.run(sample_frames.SampleFramesParams(count=2, vlm_size=16), scenes, tmp_path)
+    sample_frames.run(sample_frames.SampleFramesParams(count=2), scenes, tmp_path)
     meta = tmp_path / f"{SCENE}.zarr" / "zarr.json"
     meta.write_text('{"zarr_format": 3, "node_type": "group", "attributes": ' + DEEP + "}")
     with pytest.raises(InputError) as err:
@@ -397,7 +397,7 @@ def test_an_8_bit_depth_png_is_one_line(tmp_path: Path):
     scene = make_scene(tmp_path / "scenes" / SCENE, n_frames=3)
     for png in (scene / "depth").iterdir():
         Image.fromarray(np.full((24, 32), 200, np.uint8)).save(png)  # 0.2 m if read as mm
-    settings = params(tmp_path, "sample_frames:\n  count: 2\n  vlm_size: 16\nscenes: {}\n")
+    settings = params(tmp_path, "sample_frames:\n  count: 2\nscenes: {}\n")
     args = ["sample-frames", "--scenes-root", str(scene.parent), "--out",
             str(tmp_path / "views"), "--params", str(settings)]  # fmt: skip
     line = error_line(args, tmp_path)
@@ -412,7 +412,7 @@ def test_an_8_bit_depth_png_is_one_line(tmp_path: Path):
 
 
 def test_a_flipped_chunk_names_store_array_and_chunk(tmp_path: Path, scenes: Path):
-    sample_frames.run(sample_frames.SampleFramesParams(count=2, vlm_size=16), scenes, tmp_path)
+    sample_frames.run(sample_frames.SampleFramesParams(count=2), scenes, tmp_path)
     store = tmp_path / f"{SCENE}.zarr"
     chunk = store / "rgb" / "c" / "1" / "0" / "0" / "0"
     data = bytearray(chunk.read_bytes())

@@ -86,7 +86,7 @@ def scenes_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def params_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("params") / "params.yaml"
-    path.write_text(f"sample_frames:\n  count: {FRAMES}\n  vlm_size: 384\nscenes: {{}}\n")
+    path.write_text(f"sample_frames:\n  count: {FRAMES}\nscenes: {{}}\n")
     return path
 
 
@@ -277,7 +277,7 @@ def test_a_full_disk_is_one_line(scenes_root: Path, tmp_path: Path, monkeypatch)
     monkeypatch.setattr(_local, "_put", full_disk)
     out = tmp_path / "views"
     params = tmp_path / "params.yaml"
-    params.write_text("sample_frames:\n  count: 2\n  vlm_size: 16\nscenes: {}\n")
+    params.write_text("sample_frames:\n  count: 2\nscenes: {}\n")
     args = ["--scenes-root", str(scenes_root), "--scene", SCENES[0], "--out", str(out)]
     result = CliRunner().invoke(app, ["sample-frames", *args, "--params", str(params)])
     assert result.exit_code == 2
@@ -296,7 +296,7 @@ def test_a_read_only_output_folder_is_one_line(scenes_root: Path, tmp_path: Path
             pytest.skip("running as root without setpriv: a read-only folder is writable")
         prefix = ("setpriv", "--bounding-set=-dac_override,-dac_read_search")
     params = tmp_path / "params.yaml"
-    params.write_text("sample_frames:\n  count: 2\n  vlm_size: 16\nscenes: {}\n")
+    params.write_text("sample_frames:\n  count: 2\nscenes: {}\n")
     try:
         result = run_cli(
             "sample-frames",

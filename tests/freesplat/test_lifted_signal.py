@@ -56,7 +56,7 @@ def rooms(tmp_path_factory) -> list[tuple[Views, torch.Tensor]]:
         store = open_tokens(root / "tokens" / path.name)
         tokens = torch.from_numpy(read_frames(store, slice(None)).astype(np.float32))
         grid = tokens.reshape(len(tokens), *frame_grid(store), -1)
-        out.append((read_views(path, vlm=False), grid))
+        out.append((read_views(path), grid))
     return out
 
 

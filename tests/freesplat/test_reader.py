@@ -44,7 +44,7 @@ def in_memory(views_dir: Path, targets_dir: Path) -> list[dict[str, torch.Tensor
     """The reference: every store read whole into memory (what train-splat did before)."""
     scenes = []
     for path in sorted(views_dir.glob("*.zarr")):
-        views = read_views(path, vlm=False)
+        views = read_views(path)
         _, members = open_store(targets_dir / path.name, "targets store", ("codes",))
         codes = torch.from_numpy(read(members["codes"]).astype(np.float32))
         scenes.append({

@@ -87,7 +87,6 @@ def write_scene(
         frame_ids=np.arange(frames, dtype=np.int64) * 10,
         c2w=c2ws,
         K=np.repeat(K[None], frames, 0),
-        rgb_vlm=np.stack(rgb),
         rgb=np.stack(rgb),
         source_size=(FRAME_W, FRAME_H),
         crop=(x0 / FRAME_W, 0.0, 1 - x0 / FRAME_W, 1.0),
