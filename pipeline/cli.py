@@ -614,6 +614,7 @@ def params_classes() -> tuple[dict[str, type], tuple[type, ...]]:
     from pipeline.artifacts.released import ImportCheckpointParams, ReleasedParams
     from pipeline.artifacts.selected import SamplerParam
     from pipeline.artifacts.user_data import DataRoots, SceneSelection
+    from pipeline.core.distributed import DistributedParams
     from pipeline.metrics.score import ScoreParams
     from pipeline.stages import (
         ablate,
@@ -649,6 +650,7 @@ def params_classes() -> tuple[dict[str, type], tuple[type, ...]]:
         "released": ReleasedParams,
         "import_checkpoint": ImportCheckpointParams,
         "ablate": ablate.AblateParams,
+        "distributed": DistributedParams,
     }
     return sections, (DataRoots, SamplerParam)
 

@@ -230,3 +230,7 @@ ablate:  # splattalk ablate: DVC experiments for the paper's Tables 3 and 4 (rep
   samplers: [entropy, fps, random, density, frames]
   blocks: [1, 44]  # paper Table 4: 729 vs 32,076 tokens; a small scene uses all it has
   jobs: 1  # experiments at once; each answer stage loads its own model copy
+
+distributed:  # the GPU stages' launcher in dvc.yaml (docs/paper_run.md, "Every GPU of a node")
+  launcher: ""  # one process; a GPU node: torchrun --standalone --nproc-per-node 8 --no-python
+  timeout_s: 7200  # a rank waits this long at a barrier for the others (answer's uneven loads)

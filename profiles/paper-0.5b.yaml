@@ -194,3 +194,7 @@ ablate:
   samplers: [entropy, fps, random, density, frames]
   blocks: [1, 44]
   jobs: 1
+
+distributed:  # one process per GPU of an 8-GPU node (docs/paper_run.md, "Every GPU of a node")
+  launcher: torchrun --standalone --nproc-per-node 8 --no-python  # "" = one process
+  timeout_s: 7200  # a rank waits this long at a barrier for the others (answer's uneven loads)

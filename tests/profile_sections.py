@@ -10,6 +10,7 @@ import yaml
 from pipeline.artifacts.released import ImportCheckpointParams, ReleasedParams
 from pipeline.artifacts.selected import SamplerParam
 from pipeline.artifacts.user_data import DataRoots, SceneSelection
+from pipeline.core.distributed import DistributedParams
 from pipeline.core.params import field_specs, from_mapping
 from pipeline.metrics.score import ScoreParams
 from pipeline.selection.params import SelectTokensParams
@@ -44,6 +45,7 @@ SECTIONS: dict[str, type] = {
     "import_checkpoint": ImportCheckpointParams,
     "pretrain_tiny_vlm": PretrainTinyVLMParams,
     "ablate": AblateParams,
+    "distributed": DistributedParams,
 }
 TOP_LEVEL: tuple[type, ...] = (DataRoots, SamplerParam)
 

@@ -4,21 +4,53 @@ Per-scene stages shard scenes by rank (rank r of W takes scenes[r::W]) and never
 others, except `answer`, whose ranks wait for each other and let rank 0 merge their parts.
 Training stages (train-ae, train-splat) run DDP inside `process_group`, which also tears
 the group down again. One process (no `torchrun`) is the default and needs none of this.
+The `distributed` params section says how `dvc repro` launches those stages and how long
+a rank waits for the others (`DistributedParams`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
+import datetime
 import os
 import re
+import shlex
 from collections.abc import Iterator
 
 import torch
 import torch.distributed as dist
 
 from pipeline.core.errors import InputError
-from pipeline.core.params import shown
+from pipeline.core.params import param, shown
+
+# Answer's ranks wait at a barrier for the slowest one: with uneven loads (up to 1,024 new
+# tokens a question) that is far beyond NCCL's default 10 minutes.
+DEFAULT_TIMEOUT_S = 7200.0
+
+
+def _parses(command: str) -> bool:
+    try:
+        shlex.split(command)
+    except ValueError:
+        return False
+    return True
+
+
+@dataclasses.dataclass(frozen=True)
+class DistributedParams:
+    """The `distributed` section: how `dvc repro` starts the sharded and DDP stages.
+
+    `launcher` prefixes their commands in dvc.yaml (`torchrun --standalone --nproc-per-node 8
+    --no-python`: one process per GPU; "" = one process); `timeout_s` is how long every
+    collective and barrier of the process group waits for the other ranks."""
+
+    launcher: str = ""
+    timeout_s: float = param(DEFAULT_TIMEOUT_S, gt=0)
+
+    def relations(self) -> list[tuple[bool, str]]:
+        problem = f"launcher must split as a shell command (shlex), not {shown(self.launcher)}"
+        return [(_parses(self.launcher), problem)]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,9 +100,12 @@ def is_distributed() -> bool:
 
 
 @contextlib.contextmanager
-def process_group(device: str) -> Iterator[tuple[int, int, torch.device]]:
+def process_group(
+    device: str, timeout_s: float = DEFAULT_TIMEOUT_S
+) -> Iterator[tuple[int, int, torch.device]]:
     """(rank, world size, device); under torchrun (WORLD_SIZE > 1) a process group around it,
-    NCCL on GPUs and gloo on CPU, destroyed on the way out."""
+    NCCL on GPUs and gloo on CPU, whose collectives and barriers time out after `timeout_s`,
+    destroyed on the way out."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     target = device_for_rank(device)
     if world == 1:
@@ -78,7 +113,8 @@ def process_group(device: str) -> Iterator[tuple[int, int, torch.device]]:
         return
     if target.type == "cuda":
         torch.cuda.set_device(target)
-    dist.init_process_group("nccl" if target.type == "cuda" else "gloo")
+    backend = "nccl" if target.type == "cuda" else "gloo"
+    dist.init_process_group(backend, timeout=datetime.timedelta(seconds=timeout_s))
     try:
         yield dist.get_rank(), world, target
     finally:

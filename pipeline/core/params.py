@@ -49,7 +49,7 @@ SHOWN_CHARS = 60  # a longer value is cut in the message, which stays one line
 SECTIONS = frozenset({
     "scenes", "synth", "sample_frames", "make_tiny_vlm", "pretrain_tiny_vlm", "extract_tokens",
     "train_ae", "encode_targets", "score", "export_gaussians", "select_tokens", "answer",
-    "lora", "train_splat", "released", "import_checkpoint", "ablate",
+    "lora", "train_splat", "released", "import_checkpoint", "ablate", "distributed",
 })  # fmt: skip
 TOP_LEVEL_KEYS = frozenset({"scenes_root", "qa_root", "splits_root", "sampler"})
 TOP_LEVEL = SECTIONS | TOP_LEVEL_KEYS
