@@ -68,6 +68,7 @@ stages:
 
   extract-tokens:
     cmd: >-
+      ${distributed.launcher}
       splattalk extract-tokens --views data/views --out data/tokens --model ${extract_tokens.model}
       --prune
     deps:
@@ -83,12 +84,14 @@ stages:
       - pipeline/vlm/model.py
     params:
       - extract_tokens
+      - distributed
     outs:
       - data/tokens:
           persist: true
 
   train-ae:  # released.autoencoder_pth set: adopts that checkpoint, trains nothing
     cmd: >-
+      ${distributed.launcher}
       splattalk train-ae --tokens data/tokens --split ${splits_root}/scannetv2_train.txt
       --out data/ae --live reports/train_ae
     deps:
@@ -108,6 +111,7 @@ stages:
       - train_ae
       - scenes.missing
       - released.autoencoder_pth
+      - distributed
     outs:
       - data/ae/model.safetensors:
           persist: true
@@ -127,7 +131,9 @@ stages:
           persist: true
 
   encode-targets:
-    cmd: splattalk encode-targets --tokens data/tokens --ae data/ae --out data/targets --prune
+    cmd: >-
+      ${distributed.launcher}
+      splattalk encode-targets --tokens data/tokens --ae data/ae --out data/targets --prune
     deps:
       - data/tokens
       - data/ae/model.safetensors
@@ -139,12 +145,14 @@ stages:
       - pipeline/core
     params:
       - encode_targets
+      - distributed
     outs:
       - data/targets:
           persist: true
 
   train-splat:  # released.splattalk_ckpt set: adopts that checkpoint, trains nothing
     cmd: >-
+      ${distributed.launcher}
       splattalk train-splat --views data/views --targets data/targets --out data/splat
       --checkpoints data/splat_checkpoints --metrics reports/train_splat/metrics.json
       --live reports/train_splat/live
@@ -173,6 +181,7 @@ stages:
       - released
       - import_checkpoint
       - scenes.missing
+      - distributed
     outs:
       - data/splat:
           persist: true
@@ -188,6 +197,7 @@ stages:
 
   export-gaussians:
     cmd: >-
+      ${distributed.launcher}
       splattalk export-gaussians --views data/views --splat data/splat --out data/gaussians
       --previews reports/previews --prune
     deps:
@@ -205,6 +215,7 @@ stages:
       - splatcore
     params:
       - export_gaussians
+      - distributed
     outs:
       - data/gaussians:
           persist: true
@@ -274,6 +285,7 @@ stages:
 
   answer:
     cmd: >-
+      ${distributed.launcher}
       splattalk answer --qa ${qa_root} --selected data/selected --gaussians data/gaussians
       --ae data/ae --tokens data/tokens --lora data/lora --out data/answers
     deps:
@@ -303,6 +315,7 @@ stages:
     params:
       - answer
       - lora.enabled
+      - distributed
     outs:
       - data/answers:
           persist: true

@@ -17,6 +17,10 @@ PACKAGES = ("pipeline", "splatcore")
 STAGES = "pipeline/stages"
 CLI = "pipeline/cli.py"
 DECORATOR = "stage_command"
+LAUNCHER = "${distributed.launcher}"  # the prefix of the stages that run one process per GPU
+# sharded by rank (extract-tokens, encode-targets, export-gaussians, answer) or DDP (train-*)
+LAUNCHED = {"extract-tokens", "encode-targets", "export-gaussians", "answer", "train-ae",
+            "train-splat"}  # fmt: skip
 
 
 def module_file(root: Path, name: str) -> Path | None:
@@ -77,8 +81,9 @@ def is_inert(path: Path) -> bool:
 
 
 def command_name(cmd: str) -> str:
-    """`splattalk sample-frames --x ...` -> `sample-frames`."""
+    """`splattalk sample-frames --x ...` -> `sample-frames` (after the launcher, if any)."""
     words = cmd.split()
+    words = words[1:] if words[0] == LAUNCHER else words
     assert words[0] == "splattalk", f"stage command is not a splattalk call: {cmd}"
     return words[1]
 
@@ -176,6 +181,13 @@ def test_no_command_imports_another_commands_stage():
 
 def test_every_dag_stage_lists_the_code_it_runs():
     assert uncovered(ROOT, dag()) == {}
+
+
+def test_only_the_sharded_and_ddp_stages_take_the_launcher_and_its_params():
+    for name, stage in dag().items():
+        launched = stage["cmd"].split()[0] == LAUNCHER
+        assert launched == (name in LAUNCHED), name
+        assert ("distributed" in stage.get("params", [])) == launched, name
 
 
 def test_every_command_is_a_stage_module():
