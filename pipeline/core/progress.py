@@ -14,10 +14,18 @@ T = TypeVar("T")
 console = Console(stderr=True, soft_wrap=True)
 
 
+LOG_EVERY_S = 30.0  # without a terminal (CI, `dvc repro | tee`): a progress line this often
+
+
 def track(items: Iterable[T], description: str, total: int | None = None) -> Iterator[T]:
-    """Iterate over `items` with a rich progress bar on stderr (hidden when not a terminal)."""
+    """Iterate over `items` with a rich progress bar on stderr; when stderr is not a
+    terminal, a plain `description: i/n (s s)` line every `LOG_EVERY_S` seconds instead, so
+    that logs show a long loop moving rather than a silent wait."""
     if total is None and hasattr(items, "__len__"):
         total = len(items)  # type: ignore[arg-type]
+    if not console.is_terminal:
+        yield from _logged(items, description, total)
+        return
     columns = (
         TextColumn("{task.description}"),
         BarColumn(),
@@ -29,6 +37,18 @@ def track(items: Iterable[T], description: str, total: int | None = None) -> Ite
         for item in items:
             yield item
             progress.advance(task)
+
+
+def _logged(items: Iterable[T], description: str, total: int | None) -> Iterator[T]:
+    """`items`, printing a progress line after an item when `LOG_EVERY_S` have passed."""
+    start = last = time.perf_counter()
+    for done, item in enumerate(items, 1):
+        yield item
+        now = time.perf_counter()
+        if now - last >= LOG_EVERY_S:
+            of = f"/{total}" if total is not None else ""
+            console.print(f"{description}: {done}{of} ({now - start:.0f} s)", highlight=False)
+            last = now
 
 
 class StageTimer:
