@@ -49,3 +49,31 @@ def make_scene(
             mm[0, 0] = 0
             Image.fromarray(mm).save(root / "depth" / f"{i}.png")
     return root
+
+
+def float32_texts(root: Path) -> None:
+    """Rewrite an export's pose and intrinsic texts with their values rounded to float32
+    (written exactly), the precision a `.sens` file stores them in."""
+    for path in [*(root / "pose").glob("*.txt"), root / "intrinsic" / "intrinsic_color.txt"]:
+        values = np.loadtxt(path).astype(np.float32).astype(np.float64)
+        path.write_text("\n".join(" ".join(repr(float(v)) for v in row) for row in values) + "\n")
+
+
+def export_to_sens(root: Path, out: Path, imu_frames: int = 3) -> Path:
+    """The export scene at `root` as `<out>/<scene>/<scene>.sens`: the same JPEG bytes, depth
+    values, poses and intrinsics (call `float32_texts` first for equal poses); returns the
+    new scene folder."""
+    from pipeline.artifacts.sens import write_sens
+
+    ids = sorted(int(p.stem) for p in (root / "color").glob("*.jpg"))
+    jpegs = [(root / "color" / f"{i}.jpg").read_bytes() for i in ids]
+    depths = [np.asarray(Image.open(root / "depth" / f"{i}.png"), np.uint16) for i in ids]
+    poses = np.stack([np.loadtxt(root / "pose" / f"{i}.txt") for i in ids])
+    K = np.loadtxt(root / "intrinsic" / "intrinsic_color.txt")
+    with Image.open(root / "color" / f"{ids[0]}.jpg") as first:
+        size = first.size
+    imu = np.arange(imu_frames * 15, dtype=np.float64).reshape(imu_frames, 15)
+    scene = out / root.name
+    scene.mkdir(parents=True, exist_ok=True)
+    write_sens(scene / f"{root.name}.sens", jpegs, depths, poses, K, K, size, imu=imu)
+    return scene

@@ -1,0 +1,111 @@
+"""The scan manifest: built from headers, reused while a scan is unchanged, refused once it
+changes; and `index-scans`, which writes it, byte-identical on a rerun."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+from scannet_factory import export_to_sens, make_scene
+
+from pipeline.artifacts.scan_manifest import (
+    build_manifest,
+    index_scan,
+    read_manifest,
+    write_manifest,
+)
+from pipeline.core.errors import InputError
+
+
+@pytest.fixture
+def scenes(tmp_path: Path) -> Path:
+    """scene0001_00 in the export layout, scene0002_00 as a .sens file."""
+    root = tmp_path / "scenes"
+    make_scene(root / "scene0001_00", n_frames=4)
+    export_to_sens(make_scene(tmp_path / "export" / "scene0002_00", n_frames=5), root)
+    return root
+
+
+def folders(root: Path) -> list[Path]:
+    return sorted(p for p in root.iterdir() if p.is_dir())
+
+
+def bump(path: Path, ns: int = 10**9) -> None:
+    """Move a file's mtime on without changing a byte."""
+    stat = path.stat()
+    os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns + ns))
+
+
+def test_the_manifest_records_layout_size_frames_and_digest(scenes: Path, tmp_path: Path):
+    path = tmp_path / "scans.json"
+    write_manifest(path, build_manifest(scenes, folders(scenes)))
+    value = json.loads(path.read_text())
+    assert value["version"] == 1 and value["scenes_root"] == str(scenes)
+    export, sens = value["scenes"]["scene0001_00"], value["scenes"]["scene0002_00"]
+    assert (export["layout"], export["frames"]) == ("export", 4)
+    assert (sens["layout"], sens["frames"]) == ("sens", 5)
+    sens_file = scenes / "scene0002_00" / "scene0002_00.sens"
+    assert sens["bytes"] == sens_file.stat().st_size
+    assert sens["mtime_ns"] == sens_file.stat().st_mtime_ns
+    assert set(export) == {"layout", "bytes", "mtime_ns", "frames", "digest"}
+    manifest = read_manifest(path)
+    assert manifest.scene_ids == ["scene0001_00", "scene0002_00"]
+    assert manifest.entry("scene0002_00").digest == sens["digest"]
+    assert manifest.open("scene0002_00", min_frames=5).layout == "sens"
+    assert manifest.open("scene0001_00").layout == "export"
+
+
+def test_an_unchanged_entry_is_reused_and_a_changed_one_is_not(scenes: Path):
+    sens_dir, export_dir = scenes / "scene0002_00", scenes / "scene0001_00"
+    first = build_manifest(scenes, folders(scenes))
+    # the same size and mtime: reused without reading (even a same-size edit is not seen)
+    sens_file = sens_dir / "scene0002_00.sens"
+    stat = sens_file.stat()
+    raw = bytearray(sens_file.read_bytes())
+    raw[320] ^= 0x01  # a pose byte of frame 0
+    sens_file.write_bytes(bytes(raw))
+    os.utime(sens_file, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+    assert index_scan(sens_dir, first.entries["scene0002_00"]) is first.entries["scene0002_00"]
+    assert index_scan(sens_dir).digest != first.entries["scene0002_00"].digest
+    # a touched file: indexed again, another digest
+    bump(sens_file)
+    again = build_manifest(scenes, folders(scenes), first)
+    assert again.entries["scene0002_00"].digest != first.entries["scene0002_00"].digest
+    assert again.entries["scene0001_00"] is first.entries["scene0001_00"]
+    bump(export_dir / "pose" / "2.txt")
+    assert index_scan(export_dir).digest != first.entries["scene0001_00"].digest
+
+
+def test_open_refuses_a_scan_changed_after_indexing(scenes: Path, tmp_path: Path):
+    path = tmp_path / "scans.json"
+    write_manifest(path, build_manifest(scenes, folders(scenes)))
+    manifest = read_manifest(path)
+    sens_file = scenes / "scene0002_00" / "scene0002_00.sens"
+    bump(sens_file)
+    with pytest.raises(InputError) as caught:
+        manifest.open("scene0002_00")
+    assert str(caught.value) == (
+        f"{sens_file}: changed since index-scans (size/mtime); rerun `dvc repro`"
+    )
+    (scenes / "scene0001_00" / "color" / "3.jpg").unlink()
+    with pytest.raises(InputError, match="scene0001_00: changed since index-scans"):
+        manifest.open("scene0001_00")
+    with pytest.raises(InputError, match="lists no scan 'scene0003_00'"):
+        manifest.open("scene0003_00")
+
+
+@pytest.mark.parametrize(
+    "text, problem",
+    [
+        ("[]", "not a scan manifest of version 1"),
+        ("{", "not JSON"),
+        ('{"version": 1, "scenes_root": "x", "scenes": {"a": {"layout": "sens"}}}', "needs"),
+    ],
+)
+def test_a_bad_manifest_is_a_one_line_error(tmp_path: Path, text: str, problem: str):
+    path = tmp_path / "scans.json"
+    path.write_text(text)
+    with pytest.raises(InputError, match=problem):
+        read_manifest(path)
