@@ -45,42 +45,70 @@ stages:
       - data/models/tiny-llava-ov:
           persist: true
 
-  sample-frames:
+  index-scans:  # which scans the run reads and a content digest of each (data/scans.json)
     cmd: >-
-      splattalk sample-frames --scenes-root ${scenes_root} --splits-root ${splits_root}
-      --out data/views --prune
+      splattalk index-scans --scenes-root ${scenes_root} --splits-root ${splits_root}
+      --out data/scans.json
+    # No stage depends on the scenes folder itself (a ScanNet copy is ~1 TB in 1,513 scans):
+    # this one runs on every `dvc repro`, reuses the entries of unchanged scans (size, mtime,
+    # inode) in seconds and leaves data/scans.json untouched when nothing changed, so the
+    # stages after it rerun only when a scan's content digest does.
+    always_changed: true
     deps:
-      - ${scenes_root}
       - ${splits_root}
-      - pipeline/stages/sample_frames.py
+      - pipeline/stages/index_scans.py
+      - pipeline/artifacts/scan_manifest.py
       - pipeline/artifacts/scannet.py
       - pipeline/artifacts/scene_files.py
+      - pipeline/artifacts/sens.py
       - pipeline/artifacts/user_data.py
+      - pipeline/core
+    params:
+      - scenes
+    outs:
+      - data/scans.json:
+          persist: true
+
+  sample-frames:
+    cmd: splattalk sample-frames --scans data/scans.json --out data/views --prune
+    deps:
+      - data/scans.json
+      - pipeline/stages/sample_frames.py
+      - pipeline/artifacts/scan_manifest.py
+      - pipeline/artifacts/scannet.py
+      - pipeline/artifacts/scene_files.py
+      - pipeline/artifacts/sens.py
       - pipeline/artifacts/views.py
       - pipeline/artifacts/zarr_groups.py
       - pipeline/core
     params:
       - sample_frames
-      - scenes
     outs:
       - data/views:
           persist: true
 
-  extract-tokens:
+  extract-tokens:  # the token sample: extract_tokens.frames per scene (train-ae, 2D baseline)
     cmd: >-
       ${distributed.launcher}
-      splattalk extract-tokens --views data/views --out data/tokens --model ${extract_tokens.model}
-      --prune
+      splattalk extract-tokens --views data/views --scans data/scans.json --out data/tokens
+      --model ${extract_tokens.model} --prune
     deps:
       - data/views
+      - data/scans.json
       - ${extract_tokens.model}
       - pipeline/stages/extract_tokens.py
+      - pipeline/artifacts/scan_manifest.py
+      - pipeline/artifacts/scannet.py
       - pipeline/artifacts/scene_files.py
+      - pipeline/artifacts/sens.py
       - pipeline/artifacts/tokens.py
       - pipeline/artifacts/views.py
+      - pipeline/artifacts/vlm_frames.py
       - pipeline/artifacts/zarr_groups.py
       - pipeline/core
+      - pipeline/selection/samplers.py
       - pipeline/vlm/checkpoints.py
+      - pipeline/vlm/extraction.py
       - pipeline/vlm/model.py
     params:
       - extract_tokens
@@ -130,25 +158,46 @@ stages:
           cache: false
           persist: true
 
-  encode-targets:
+  encode-targets:  # every pool frame -> VLM -> autoencoder encoder -> codes, in one pass
     cmd: >-
       ${distributed.launcher}
-      splattalk encode-targets --tokens data/tokens --ae data/ae --out data/targets --prune
+      splattalk encode-targets --views data/views --scans data/scans.json --ae data/ae
+      --out data/targets --prune
     deps:
-      - data/tokens
+      - data/views
+      - data/scans.json
       - data/ae/model.safetensors
       - data/ae/config.json
+      - ${extract_tokens.model}
       - pipeline/stages/encode_targets.py
+      - pipeline/artifacts/scan_manifest.py
+      - pipeline/artifacts/scannet.py
+      - pipeline/artifacts/scene_files.py
+      - pipeline/artifacts/sens.py
       - pipeline/artifacts/tokens.py
+      - pipeline/artifacts/views.py
+      - pipeline/artifacts/vlm_frames.py
       - pipeline/artifacts/zarr_groups.py
       - pipeline/autoencoder
       - pipeline/core
+      - pipeline/vlm/checkpoints.py
+      - pipeline/vlm/extraction.py
+      - pipeline/vlm/model.py
     params:
       - encode_targets
+      - extract_tokens.model
+      - extract_tokens.revision
+      - extract_tokens.dtype
       - distributed
     outs:
+      # Not in DVC's cache: the codes of every pool frame are the run's largest output
+      # (0.93 TB for ScanNet at pool 0), and a cached copy would double it (DVC also copies
+      # a hard-linked persist output before each rerun). Trusted through their stamps and
+      # CRC32Cs instead; `dvc checkout` cannot bring them back, a rerun rebuilds them
+      # (docs/paper_run.md, "Disk and DVC").
       - data/targets:
           persist: true
+          cache: false
 
   train-splat:  # released.splattalk_ckpt set: adopts that checkpoint, trains nothing
     cmd: >-

@@ -92,6 +92,10 @@ extract_tokens:
   revision: null  # pin a commit sha when model is a hub id
   dtype: auto  # bf16 on CUDA, float32 on CPU
   batch_size: 16  # paper: 64
+  # token sample: frames of the pool whose raw tokens are stored, spaced (train-ae reads
+  # them, the frames sampler shows them); every pool frame gets codes (encode-targets)
+  frames: 20  # of 40; paper: 44 (>= train_ae.frames_per_scene and n_blocks)
+  decode_workers: 2  # threads decoding the scan's frames per process
   codec: zstd  # none | zstd | blosc-zstd | blosc-lz4 (docs/tokens.md)
   level: 1  # 0..22 with zstd (0 = zstd's default, 3); 0..9 with blosc-*
 
@@ -113,6 +117,7 @@ train_ae:  # one autoencoder over the training scenes: D -> C on the unit sphere
 
 encode_targets:
   batch_frames: 16  # frames per forward pass
+  decode_workers: 2  # threads decoding the scan's frames per process
 
 score:  # splattalk score and the evaluate stage (docs/scoring.md)
   protocol: leo  # leo | chatscene | scanqa (ScanQA / SQA3D; MSQA always uses LLM-Match)

@@ -5,7 +5,8 @@ file) and calls its stage's `run` (`pipeline.stages.<command>`); nothing here ch
 output. Most commands read one section, named after the command; `select-tokens`,
 `evaluate` and `ablate` also read the top-level `sampler`, `answer` and `ask` read
 `lora.enabled`, `finetune` reads `lora` and `answer`, and `evaluate` reads `score`,
-`answer`, `select_tokens.n_blocks` and `lora.enabled` (for its table row). Params and the
+`answer`, `select_tokens.n_blocks` and `lora.enabled` (for its table row); `answer`,
+`train-ae` and `train-splat` read `distributed.timeout_s` (their process group's). Params and the
 overrides of them are checked on load (`pipeline.core.params`), `--device` before the command
 runs; `profile` checks a whole profile against `params_classes`, every section's dataclass.
 Bad input (an `InputError`, or an OS error on a path such as an unwritable or full output
@@ -184,11 +185,17 @@ def pretrain_tiny_vlm_command(
     pretrain_tiny_vlm.run(params, widths, synth, out, metrics)
 
 
+ScansOption = Annotated[
+    Path, typer.Option(help="the scan manifest index-scans wrote (frames are decoded from it)")
+]
+
+
 @stage_command("extract-tokens")
 def extract_tokens_command(
     views: Annotated[Path, typer.Option(help="a folder of <scene>.zarr view stores")] = Path(
         "data/views"
     ),
+    scans: ScansOption = Path("data/scans.json"),
     out: Annotated[Path, typer.Option(help="where <scene>.zarr token stores are written")] = Path(
         "data/tokens"
     ),
@@ -200,14 +207,14 @@ def extract_tokens_command(
     device: DeviceOption = "auto",
     prune: PruneOption = False,
 ) -> None:
-    """LLaVA-OneVision's visual tokens [F, 729, D] per scene; resumable; sharded under torchrun."""
+    """LLaVA-OneVision's visual tokens [S, 729, D] of the token sample (`extract_tokens.frames`
+    per scene); resumable; sharded under torchrun."""
     from pipeline.core.params import load_section
     from pipeline.stages import extract_tokens
+    from pipeline.vlm.extraction import ExtractTokensParams
 
-    params = load_section(
-        extract_tokens.ExtractTokensParams, "extract_tokens", params_file, {"model": model}
-    )
-    extract_tokens.run(params, views, out, device=device, only_scene=scene, prune=prune)
+    params = load_section(ExtractTokensParams, "extract_tokens", params_file, {"model": model})
+    extract_tokens.run(params, views, scans, out, device=device, only_scene=scene, prune=prune)
 
 
 @stage_command("train-ae")
@@ -232,21 +239,24 @@ def train_ae_command(
     the released one, when `released.autoencoder_pth` names it)."""
     from pipeline.artifacts.released import ReleasedParams
     from pipeline.artifacts.user_data import SceneSelection
+    from pipeline.core.distributed import DistributedParams
     from pipeline.core.params import load_section
     from pipeline.stages import train_ae
 
     params = load_section(train_ae.TrainAEParams, "train_ae", params_file, {"seed": seed})
     skip = load_section(SceneSelection, "scenes", params_file).missing == "skip"
     released = load_section(ReleasedParams, "released", params_file).autoencoder
+    timeout = load_section(DistributedParams, "distributed", params_file).timeout_s
     train_ae.run(params, tokens, out, split_file=split, live_dir=live, device=device,
-                 skip_missing=skip, released=released)  # fmt: skip
+                 skip_missing=skip, released=released, timeout_s=timeout)  # fmt: skip
 
 
 @stage_command("encode-targets")
 def encode_targets_command(
-    tokens: Annotated[Path, typer.Option(help="a folder of <scene>.zarr token stores")] = Path(
-        "data/tokens"
+    views: Annotated[Path, typer.Option(help="a folder of <scene>.zarr view stores")] = Path(
+        "data/views"
     ),
+    scans: ScansOption = Path("data/scans.json"),
     ae: Annotated[Path, typer.Option(help="the autoencoder folder train-ae wrote")] = Path(
         "data/ae"
     ),
@@ -257,12 +267,16 @@ def encode_targets_command(
     device: DeviceOption = "auto",
     prune: PruneOption = False,
 ) -> None:
-    """Every frame's tokens -> codes [F, 27, 27, C] on the unit sphere (language-field targets)."""
+    """Every pool frame -> VLM tokens -> codes [F, 27, 27, C] on the unit sphere, in one pass
+    (the language-field targets; the VLM is `extract_tokens.model`)."""
     from pipeline.core.params import load_section
     from pipeline.stages import encode_targets
+    from pipeline.vlm.extraction import ExtractTokensParams
 
     params = load_section(encode_targets.EncodeTargetsParams, "encode_targets", params_file)
-    encode_targets.run(params, tokens, ae, out, device=device, prune=prune)
+    vlm = load_section(ExtractTokensParams, "extract_tokens", params_file)
+    encode_targets.run(params, views, scans, vlm.model, vlm.revision, vlm.dtype, ae, out,
+                       device=device, prune=prune)  # fmt: skip
 
 
 @stage_command("train-splat")
@@ -293,6 +307,7 @@ def train_splat_command(
     (or adopt the released one, when `released.splattalk_ckpt` names it)."""
     from pipeline.artifacts.released import ImportCheckpointParams, ReleasedParams
     from pipeline.artifacts.user_data import SceneSelection
+    from pipeline.core.distributed import DistributedParams
     from pipeline.core.params import load_section
     from pipeline.stages import train_splat
 
@@ -301,9 +316,10 @@ def train_splat_command(
     shapes = load_section(ImportCheckpointParams, "import_checkpoint", params_file)
     released = None if path is None else (path, shapes)
     skip = load_section(SceneSelection, "scenes", params_file).missing == "skip"
+    timeout = load_section(DistributedParams, "distributed", params_file).timeout_s
     try:
         train_splat.run(params, views, targets, out, checkpoints, metrics, live, device=device,
-                        released=released, skip_missing=skip)  # fmt: skip
+                        released=released, skip_missing=skip, timeout_s=timeout)  # fmt: skip
     except train_splat.NonFiniteLoss as err:
         typer.echo(str(err), err=True)
         raise typer.Exit(1) from err
@@ -470,6 +486,7 @@ def answer_command(
     device: DeviceOption = "auto",
 ) -> None:
     """Answer each dataset's questions from the selected 3D tokens; sharded under torchrun."""
+    from pipeline.core.distributed import DistributedParams
     from pipeline.core.params import load_section
     from pipeline.stages import answer
     from pipeline.vlm.answerer import AnswerParams
@@ -485,6 +502,7 @@ def answer_command(
         out,
         device=device,
         lora_dir=lora_dir if lora.enabled else None,
+        timeout_s=load_section(DistributedParams, "distributed", params_file).timeout_s,
     )
 
 
@@ -620,7 +638,6 @@ def params_classes() -> tuple[dict[str, type], tuple[type, ...]]:
         ablate,
         encode_targets,
         export_gaussians,
-        extract_tokens,
         pretrain_tiny_vlm,
         sample_frames,
         select_tokens,
@@ -629,6 +646,7 @@ def params_classes() -> tuple[dict[str, type], tuple[type, ...]]:
     )
     from pipeline.synth.params import SynthParams
     from pipeline.vlm.answerer import AnswerParams
+    from pipeline.vlm.extraction import ExtractTokensParams
     from pipeline.vlm.lora import LoraParams
     from pipeline.vlm.tiny import TinyVLMParams
 
@@ -638,7 +656,7 @@ def params_classes() -> tuple[dict[str, type], tuple[type, ...]]:
         "sample_frames": sample_frames.SampleFramesParams,
         "make_tiny_vlm": TinyVLMParams,
         "pretrain_tiny_vlm": pretrain_tiny_vlm.PretrainTinyVLMParams,
-        "extract_tokens": extract_tokens.ExtractTokensParams,
+        "extract_tokens": ExtractTokensParams,
         "train_ae": train_ae.TrainAEParams,
         "encode_targets": encode_targets.EncodeTargetsParams,
         "score": ScoreParams,

@@ -60,6 +60,10 @@ extract_tokens:
   revision: null
   dtype: float16  # as released (fp16); auto would be bf16 on CUDA
   batch_size: 64
+  # token sample: frames of the pool whose raw tokens are stored, spaced (train-ae reads
+  # them, the frames sampler shows them); every pool frame gets codes (encode-targets)
+  frames: 44  # >= train_ae.frames_per_scene (20) and select_tokens.n_blocks (44)
+  decode_workers: 2  # threads decoding the scan's frames per process
   codec: zstd
   level: 1
 
@@ -81,6 +85,7 @@ train_ae:
 
 encode_targets:
   batch_frames: 64
+  decode_workers: 2  # threads decoding the scan's frames per process
 
 score:
   protocol: leo

@@ -17,13 +17,13 @@ from pipeline.selection.params import SelectTokensParams
 from pipeline.stages.ablate import AblateParams
 from pipeline.stages.encode_targets import EncodeTargetsParams
 from pipeline.stages.export_gaussians import ExportGaussiansParams
-from pipeline.stages.extract_tokens import ExtractTokensParams
 from pipeline.stages.pretrain_tiny_vlm import PretrainTinyVLMParams
 from pipeline.stages.sample_frames import SampleFramesParams
 from pipeline.stages.train_ae import TrainAEParams
 from pipeline.stages.train_splat import TrainSplatParams
 from pipeline.synth.params import SynthParams
 from pipeline.vlm.answerer import AnswerParams
+from pipeline.vlm.extraction import ExtractTokensParams
 from pipeline.vlm.lora import LoraParams
 from pipeline.vlm.tiny import TinyVLMParams
 

@@ -220,6 +220,14 @@ def density(
     return ids.astype(np.int64), weights[ids]
 
 
+def spaced(n_frames: int, count: int) -> np.ndarray:
+    """`count` of `n_frames` rows spaced uniformly (block centres, floor((i + 1/2) F / b)),
+    ascending; every row when `count` is 0 or at least `n_frames`."""
+    if count == 0 or count >= n_frames:
+        return np.arange(n_frames, dtype=np.int64)
+    return ((2 * np.arange(count) + 1) * n_frames // (2 * count)).astype(np.int64)
+
+
 def frames(
     n_frames: int, n_blocks: int, where: Path | str, pick: str = "spaced", seed: int = 0
 ) -> Selection:
@@ -234,7 +242,7 @@ def frames(
         generator = torch.Generator().manual_seed(seed)
         picked = torch.randperm(n_frames, generator=generator)[:blocks].numpy()
     else:
-        picked = (2 * np.arange(blocks) + 1) * n_frames // (2 * blocks)
+        picked = spaced(n_frames, blocks)
     ids = (picked[:, None] * TOKENS_PER_BLOCK + np.arange(TOKENS_PER_BLOCK)).reshape(-1)
     return ids.astype(np.int64), rank_scores(k)
 

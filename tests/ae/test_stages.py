@@ -1,4 +1,5 @@
-"""The `train-ae` and `encode-targets` stages on synthetic low-rank token stores."""
+"""The `train-ae` stage on synthetic low-rank token stores (encode-targets, which runs the VLM
+itself: tests/vlm/test_encode_targets.py)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,6 @@ import dataclasses
 import hashlib
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-import zarr
 from released_weights import autoencoder_keys, rule_state
 from safetensors.torch import load_file
 from scipy.special import erf
@@ -22,8 +21,6 @@ from scipy.special import erf
 from pipeline.artifacts.tokens import create_tokens, open_token_stores
 from pipeline.autoencoder.model import load_autoencoder
 from pipeline.core.errors import InputError
-from pipeline.stages.encode_targets import EncodeTargetsParams
-from pipeline.stages.encode_targets import run as encode_targets
 from pipeline.stages.train_ae import TrainAEParams
 from pipeline.stages.train_ae import run as train_ae
 
@@ -113,47 +110,6 @@ def test_split_file_and_single_scene_holds_out_frames(tmp_path: Path):
     assert metrics["heldout_by"] == "frames"
     assert metrics["heldout_scenes"] == metrics["train_scenes"] == ["scene0001_00"]
     assert metrics["heldout_tokens"] == 729 and metrics["train_tokens_per_epoch"] == 2 * 729
-
-
-def test_encode_targets_writes_unit_codes_for_every_frame(trained: Path):
-    written = encode_targets(EncodeTargetsParams(batch_frames=3), trained / "tokens",
-                             trained / "ae", trained / "targets", device="cpu")  # fmt: skip
-    assert len(written) == 4
-    model = load_autoencoder(trained / "ae")
-    group = zarr.open_group(trained / "targets" / "scene0002_00.zarr", mode="r")
-    codes, ids = group["codes"][...], group["frame_ids"][...]
-    assert codes.dtype == np.float16 and codes.shape == (FRAMES, 27, 27, 32)
-    assert ids.tolist() == [2, 9, 16, 23]
-    np.testing.assert_allclose(np.linalg.norm(codes.astype(np.float32), axis=-1), 1, atol=2e-3)
-    tokens = zarr.open_group(trained / "tokens" / "scene0002_00.zarr")["tokens"][1]
-    with torch.no_grad():
-        expected = model.encode(torch.from_numpy(tokens).float()).numpy()
-    np.testing.assert_allclose(codes[1].reshape(729, 32), expected, atol=1e-3)
-    before = digest(trained / "targets")
-    assert encode_targets(EncodeTargetsParams(batch_frames=3), trained / "tokens",
-                          trained / "ae", trained / "targets", device="cpu") == []  # fmt: skip
-    assert digest(trained / "targets") == before
-    assert not [p for p in (trained / "targets").iterdir() if p.name.startswith(".")]
-
-
-def test_encode_targets_prunes_scenes_whose_tokens_are_gone(trained: Path, tmp_path: Path):
-    tokens = tmp_path / "tokens"
-    shutil.copytree(trained / "tokens" / "scene0001_00.zarr", tokens / "scene0001_00.zarr")
-    shutil.copytree(trained / "tokens" / "scene0003_00.zarr", tokens / "scene0003_00.zarr")
-    encode_targets(EncodeTargetsParams(), tokens, trained / "ae", tmp_path / "targets")
-    shutil.rmtree(tokens / "scene0003_00.zarr")
-    again = encode_targets(
-        EncodeTargetsParams(), tokens, trained / "ae", tmp_path / "targets", prune=True
-    )
-    assert again == []
-    assert [p.name for p in (tmp_path / "targets").iterdir()] == ["scene0001_00.zarr"]
-
-
-def test_encode_targets_rejects_tokens_of_another_width(trained: Path, tmp_path: Path):
-    low_rank_stores(tmp_path / "tokens", scenes=1, frames=1, dim=32)
-    with pytest.raises(InputError, match="expects D=64") as err:
-        encode_targets(EncodeTargetsParams(), tmp_path / "tokens", trained / "ae", tmp_path / "t")
-    assert "\n" not in str(err.value) and not (tmp_path / "t").exists()
 
 
 SCRIPT = """

@@ -33,6 +33,7 @@ from pipeline.freesplat.data import open_scene
 from pipeline.freesplat.model import FreeSplat, save_model
 from pipeline.stages import encode_targets, export_gaussians, extract_tokens, sample_frames
 from pipeline.stages import make_tiny_vlm as tiny_vlm
+from pipeline.vlm.extraction import ExtractTokensParams
 
 SCENES = ("scene0000_00", "scene0001_00")
 SAMPLE = sample_frames.SampleFramesParams(count=3)
@@ -49,7 +50,7 @@ def chain(tmp_path_factory: pytest.TempPathFactory) -> Path:
     corpus.write_text(CORPUS)
     vlm = tiny_vlm.run(tiny_vlm.TinyVLMParams(), corpus, root / "models" / "tiny")
     sample_frames.run(SAMPLE, root / "scenes", root / "views")
-    params = extract_tokens.ExtractTokensParams(model=str(vlm), batch_size=2)
+    params = ExtractTokensParams(model=str(vlm), batch_size=2)
     extract_tokens.run(params, root / "views", root / "tokens", device="cpu")
     torch.manual_seed(0)
     config = AutoencoderConfig(in_dim=64, encoder_dims=(32, 8), decoder_dims=(32,))
@@ -115,7 +116,7 @@ def test_deleted_token_chunk_is_named_and_rebuilt(chain: Path, tmp_path: Path):
         f"{store}: damaged token store: array 'tokens' lacks chunk c/2/0/0 "
         "(deleted or never written)"
     )
-    params = extract_tokens.ExtractTokensParams(model=str(chain / "models/tiny"), batch_size=2)
+    params = ExtractTokensParams(model=str(chain / "models/tiny"), batch_size=2)
     written = extract_tokens.run(params, root / "views", root / "tokens", device="cpu")
     assert written == [store]
     assert digest(root / "tokens") == digest(chain / "tokens")

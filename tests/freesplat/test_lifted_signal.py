@@ -32,6 +32,7 @@ from pipeline.freesplat.geometry import backproject
 from pipeline.freesplat.render import render
 from pipeline.stages import extract_tokens, sample_frames, synth
 from pipeline.synth.params import SynthParams
+from pipeline.vlm.extraction import ExtractTokensParams
 
 REPO = Path(__file__).resolve().parents[2]
 MODEL = REPO / "models" / "tiny-llava-ov-2d"
@@ -49,7 +50,7 @@ def rooms(tmp_path_factory) -> list[tuple[Views, torch.Tensor]]:
     sampling = dataclasses.replace(
         load_section(sample_frames.SampleFramesParams, "sample_frames", PROFILE), count=8)
     sample_frames.run(sampling, root / "scenes", root / "views")
-    extraction = extract_tokens.ExtractTokensParams(model=str(MODEL), batch_size=8)
+    extraction = ExtractTokensParams(model=str(MODEL), batch_size=8)
     extract_tokens.run(extraction, root / "views", root / "tokens", device="cpu")
     out = []
     for path in sorted((root / "views").glob("*.zarr")):

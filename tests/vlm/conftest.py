@@ -1,12 +1,12 @@
-"""Fixtures for the VLM tests: one tiny LLaVA-OneVision per session, small views stores."""
+"""Fixtures for the VLM tests: one tiny LLaVA-OneVision per session, small scenes sampled."""
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
-import numpy as np
 import pytest
-import zarr
+from scannet_factory import make_scene
 
 from pipeline.stages import make_tiny_vlm as tiny_vlm
 
@@ -36,48 +36,34 @@ def tiny_dir(tmp_path_factory: pytest.TempPathFactory, corpus: Path) -> Path:
     return tiny_vlm.run(tiny_vlm.TinyVLMParams(), corpus, out)
 
 
-def write_views(
-    path: Path, n_frames: int, seed: int, size: int = 384, rgb_vlm_dtype: str = "uint8"
-) -> Path:
-    """A views store following docs/design.md's contract exactly (zarr v3 group)."""
-    rng = np.random.default_rng(seed)
-    group = zarr.open_group(path, mode="w", zarr_format=3)
-    frame_ids = np.arange(0, 10 * n_frames, 10, dtype=np.int64) + seed
-    c2w = np.repeat(np.eye(4)[None], n_frames, axis=0)
-    c2w[:, 0, 3] = np.linspace(0, 1, n_frames)
-    K = np.repeat(np.array([[30.0, 0, 16], [0, 30, 16], [0, 0, 1]])[None], n_frames, axis=0)
-    rgb_vlm = rng.integers(0, 256, (n_frames, size, size, 3)).astype(rgb_vlm_dtype)
-    rgb = rng.integers(0, 256, (n_frames, 32, 32, 3), dtype=np.uint8)
-    depth = rng.uniform(0.5, 4, (n_frames, 32, 32)).astype(np.float32)
-    arrays = {
-        "frame_ids": frame_ids,
-        "c2w": c2w,
-        "rgb_vlm": rgb_vlm,
-        "rgb": rgb,
-        "K": K,
-        "depth": depth,
-        "context": np.arange(n_frames, dtype=np.int64),
-    }
-    for name, data in arrays.items():
-        chunks = (1, *data.shape[1:]) if data.ndim > 2 else data.shape
-        group.create_array(name, shape=data.shape, dtype=data.dtype, chunks=chunks)[...] = data
-    group.attrs.update(
-        {"scene_id": path.stem, "source_size": [640, 480], "crop": [0.125, 0.0, 0.875, 1.0]}
-    )
-    return path
+SAMPLE_PARAMS = "scenes: {}\nsample_frames:\n  count: 2\n  pool: 0\n"
 
 
-@pytest.fixture
-def make_views():
-    """`write_views(path, n_frames, seed, size=384, rgb_vlm_dtype="uint8")`."""
-    return write_views
+def sample_scenes(root: Path, scenes: dict[str, int]) -> Path:
+    """Export-layout scenes under `root/scenes` (`scenes`: id -> frames, frame i grey 10 i),
+    indexed into `root/scans.json` and sampled into `root/views` by the real commands;
+    returns the views folder (rerun it after changing a scene: both commands resume)."""
+    from typer.testing import CliRunner
+
+    from pipeline.cli import app
+
+    for scene, n_frames in scenes.items():
+        folder = root / "scenes" / scene
+        if folder.exists():
+            shutil.rmtree(folder)
+        make_scene(folder, n_frames)
+    params = root / "sample.yaml"
+    params.write_text(SAMPLE_PARAMS)
+    for args in (
+        ["index-scans", "--scenes-root", str(root / "scenes"), "--out", str(root / "scans.json")],
+        ["sample-frames", "--scans", str(root / "scans.json"), "--out", str(root / "views")],
+    ):
+        result = CliRunner().invoke(app, [*args, "--params", str(params)])
+        assert result.exit_code == 0, result.output
+    return root / "views"
 
 
 @pytest.fixture
 def views_dir(tmp_path: Path) -> Path:
-    """Two scenes of 5 and 3 frames at 384x384."""
-    root = tmp_path / "views"
-    root.mkdir()
-    write_views(root / "scene0000_00.zarr", 5, seed=1)
-    write_views(root / "scene0001_00.zarr", 3, seed=2)
-    return root
+    """Two scenes of 5 and 3 frames (64 x 48 colour), sampled; the manifest beside them."""
+    return sample_scenes(tmp_path / "data", {"scene0000_00": 5, "scene0001_00": 3})
