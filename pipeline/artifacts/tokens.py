@@ -1,6 +1,6 @@
 """The token store `data/tokens/<scene>.zarr` (docs/design.md): codecs, writing, reading.
 
-tokens float16 [F, 729, D] chunked by frame   frame_ids int64 [F]
+tokens float16 [F, 729, D] a chunk a frame, in at most 16 shard files   frame_ids int64 [F]
 attrs: model (hub id or path as given), revision, vision_feature_layer, grid [27, 27],
        vision_feature_select_strategy, hidden_size, dtype ("float16", the stored tokens'),
        compute_dtype (of the forward pass), scene_id, fingerprint (resume identity), version
@@ -17,10 +17,16 @@ from typing import Any
 import numpy as np
 import zarr
 
-from pipeline.artifacts.zarr_groups import create_array, open_store, read
+from pipeline.artifacts.zarr_groups import (
+    FrameWriter,
+    create_array,
+    create_frames,
+    open_store,
+    read,
+)
 from pipeline.core.errors import InputError
 
-STORE_VERSION = 1
+STORE_VERSION = 2  # 2: tokens in shards of frames
 TOKENS_PER_BLOCK = 729  # one 384x384 tile of LLaVA-OneVision: 27 x 27 tokens, one `<image>`
 CODECS = ("none", "zstd", "blosc-zstd", "blosc-lz4")
 TOKEN_DTYPE = "float16"  # what `tokens` holds, whatever dtype the VLM ran in
@@ -52,21 +58,18 @@ def create_tokens(
     attrs: dict[str, Any],
     codec: str,
     level: int,
-) -> zarr.Array:
-    """A new token store group at `path`; returns the empty `tokens` array to fill. Chunks
-    carry a checksum after the codec (`zarr_groups.create_array`); stamp the store when full.
-    The `dtype` attribute is set here to the array's, so that it cannot disagree."""
+    batch: int = 1,
+) -> FrameWriter:
+    """A new token store group at `path`; returns the writer of the empty `tokens` array, to
+    fill in frame order (`batch`: the frames of each write, whole shards are a multiple of
+    it). Chunks carry a checksum after the codec (`zarr_groups.create_array`); stamp the
+    store when full. The `dtype` attribute is set here to the array's, so that it cannot
+    disagree."""
     group = zarr.open_group(path, mode="w", zarr_format=3)
     ids = create_array(group, "frame_ids", frame_ids.shape, "int64", (max(1, len(frame_ids)),))
     ids[...] = frame_ids
-    tokens = create_array(
-        group,
-        "tokens",
-        (n_frames, tokens_per_frame, dim),
-        TOKEN_DTYPE,
-        (1, tokens_per_frame, dim),
-        compressors(codec, level),
-    )
+    shape = (n_frames, tokens_per_frame, dim)
+    tokens = create_frames(group, "tokens", shape, TOKEN_DTYPE, batch, compressors(codec, level))
     group.attrs.update({**attrs, "dtype": TOKEN_DTYPE, "version": STORE_VERSION})
     return tokens
 

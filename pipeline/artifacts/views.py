@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from pipeline.artifacts.zarr_groups import create_array, open_store, read
+from pipeline.artifacts.zarr_groups import create_array, create_frames, open_store, read
 from pipeline.core.errors import InputError
 
 
@@ -67,9 +67,13 @@ def _expected(f: int, splat: tuple[int, int]) -> dict[str, tuple]:
     }
 
 
+SMALL = ("frame_ids", "c2w", "K", "context")  # one chunk each, read whole when opened
+
+
 def write_views(path: Path, views: Views, attrs: dict) -> None:
-    """Write `views` as a zarr v3 group at `path`, every image array chunked by frame, each
-    chunk with a checksum (`zarr_groups.create_array`); the caller stamps it when done."""
+    """Write `views` as a zarr v3 group at `path`, every image array a chunk a frame in one
+    shard file (written whole by this one write), each chunk with a checksum
+    (`zarr_groups.create_array`); the caller stamps it when done."""
     group = zarr.open_group(path, mode="w", zarr_format=3)
     arrays = {
         "frame_ids": views.frame_ids,
@@ -81,8 +85,10 @@ def write_views(path: Path, views: Views, attrs: dict) -> None:
     if views.depth is not None:
         arrays["depth"] = views.depth
     for name, data in arrays.items():
-        chunks = (1, *data.shape[1:]) if data.ndim > 2 else data.shape
-        create_array(group, name, data.shape, data.dtype, chunks)[...] = data
+        if name in SMALL:
+            create_array(group, name, data.shape, data.dtype)[...] = data
+        else:
+            create_frames(group, name, data.shape, data.dtype, batch=len(data))[...] = data
     group.attrs.update(
         {
             "scene_id": views.scene_id,
@@ -121,10 +127,23 @@ def open_views(path: Path | str) -> zarr.Group:
     return group
 
 
-def read_views(path: Path | str) -> Views:
-    """Load a views store into memory."""
+def read_views(path: Path | str, context_only: bool = False) -> Views:
+    """Load a views store into memory; `context_only` keeps just the context rows
+    (export-gaussians' input), the images read by row, not whole."""
     group = open_views(path)
-    members = {name: read(array, store=path) for name, array in group.arrays()}
+    arrays = dict(group.arrays())
+    rows = read(arrays["context"], store=path) if context_only else None
+
+    def load(name: str) -> np.ndarray:
+        if rows is None or name == "context":
+            return read(arrays[name], store=path)
+        if name in SMALL:
+            return read(arrays[name], store=path)[rows]
+        return read(arrays[name], (rows,), store=path, orthogonal=True)
+
+    members = {name: load(name) for name in arrays}
+    if rows is not None:
+        members["context"] = np.arange(len(rows), dtype=np.int64)
     return Views(
         scene_id=str(group.attrs["scene_id"]),
         frame_ids=members["frame_ids"],

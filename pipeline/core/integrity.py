@@ -1,11 +1,14 @@
 """Completeness and content checks of finished outputs: what `is_done` and the readers trust.
 
 A zarr store is complete when every array its manifest lists (the group attribute
-`manifest`: name -> shape and chunk shape, written with the stamp) is there with that
-shape, and every chunk of every array is on disk; opening an input checks that much (a
-directory walk). It is intact when, besides, every chunk's bytes match the CRC32C its
-writer appended: `is_done` asks for that (`verify`), so a rerun rebuilds a store with
-flipped bytes instead of calling it done. That reads every chunk file once, at disk speed.
+`manifest`: name -> shape, chunk and shard shape, written with the stamp) is there with that
+shape, and every chunk of every array is on disk: a file per chunk of an unsharded array; for
+a sharded one, every shard file, with an index (its tail: offset and size of each inner
+chunk, then their CRC32C) that passes its CRC and marks no inner chunk empty. Opening an
+input checks that much (a stat per chunk, a read of each shard's index). It is intact when,
+besides, every chunk's bytes match the CRC32C its writer appended: `is_done` asks for that
+(`verify`), so a rerun rebuilds a store with flipped bytes instead of calling it done. That
+reads every chunk once, at disk speed.
 
 A Parquet table is whole when its row count and the SHA-256 of each column's values
 equal what its writer recorded in the file metadata (`rows`, `content_sha256`). A PLY is
@@ -20,7 +23,7 @@ import hashlib
 import json
 import math
 import warnings
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -31,53 +34,135 @@ from pipeline.core.fingerprint import fingerprint
 MANIFEST_KEY = "manifest"
 ROWS_KEY = "rows"
 DIGESTS_KEY = "content_sha256"
+EMPTY = 2**64 - 1  # offset and size of an inner chunk a shard index marks as not written
+
+
+def _layout(array: Any) -> dict[str, list[int]]:
+    """The shape and chunk shape of an array, and its shard shape when it is sharded."""
+    layout = {"shape": list(array.shape), "chunks": list(array.chunks)}
+    return layout | ({"shards": list(array.shards)} if array.shards else {})
 
 
 def zarr_manifest(group: Any) -> dict[str, dict[str, list[int]]]:
-    """Array name -> {shape, chunks} of every array in an open zarr group."""
-    return {
-        name: {"shape": list(array.shape), "chunks": list(array.chunks)}
-        for name, array in sorted(group.arrays())
-    }
+    """Array name -> {shape, chunks[, shards]} of every array in an open zarr group."""
+    return {name: _layout(array) for name, array in sorted(group.arrays())}
+
+
+def _stored(array: Any) -> list[tuple[tuple[int, ...], str]]:
+    """(grid coordinates, key) of every file `array` stores its data in: a chunk each, or,
+    sharded, a shard each."""
+    outer = array.shards or array.chunks
+    grid = [math.ceil(s / c) for s, c in zip(array.shape, outer, strict=True)]
+    return [(coords, array.metadata.encode_chunk_key(coords)) for coords in np.ndindex(*grid)]
 
 
 def missing_chunk(path: Path, name: str, array: Any) -> str | None:
     """The key of the first chunk of `array` (member `name` of the store at `path`) that has
     no file on disk, or None when all are there."""
-    grid = [math.ceil(s / c) for s, c in zip(array.shape, array.chunks, strict=True)]
-    for coords in np.ndindex(*grid):
-        key = array.metadata.encode_chunk_key(coords)
+    for _, key in _stored(array):
         if not (path / name / key).is_file():
             return key
     return None
 
 
 def _has_crc32c(array: Any) -> bool:
-    """Whether the last codec of `array` appends a CRC32C to each chunk (ours all do)."""
-    from zarr.codecs import Crc32cCodec
+    """Whether the last codec of `array` (of its inner chunks, sharded) appends a CRC32C to
+    each chunk (ours all do)."""
+    from zarr.codecs import Crc32cCodec, ShardingCodec
 
     codecs = getattr(array.metadata, "codecs", ())
+    if codecs and isinstance(codecs[0], ShardingCodec):
+        codecs = codecs[0].codecs
     return bool(codecs) and isinstance(codecs[-1], Crc32cCodec)
 
 
-def bad_checksum(path: Path, name: str, array: Any) -> str | None:
-    """The key of the first chunk of `array` (member `name` of the store at `path`) whose
-    bytes do not match their trailing CRC32C, or None when all match."""
+def _crc_ok(data: bytes) -> bool:
+    """Whether `data` ends with the CRC32C of the bytes before it."""
     import google_crc32c
 
-    grid = [math.ceil(s / c) for s, c in zip(array.shape, array.chunks, strict=True)]
-    for coords in np.ndindex(*grid):
-        key = array.metadata.encode_chunk_key(coords)
-        data = (path / name / key).read_bytes()
-        if len(data) < 4 or google_crc32c.value(data[:-4]) != int.from_bytes(data[-4:], "little"):
-            return key
+    return len(data) >= 4 and google_crc32c.value(data[:-4]) == int.from_bytes(data[-4:], "little")
+
+
+def _inner(array: Any, coords: tuple[int, ...]) -> np.ndarray:
+    """Which inner chunks (in the shard index's C order) of shard `coords` of `array` lie in
+    the array (an edge shard's others are never written)."""
+    per = np.array(array.shards) // np.array(array.chunks)
+    first = np.array(coords) * np.array(array.shards)
+    offsets = np.indices(per).reshape(len(per), -1) * np.array(array.chunks)[:, None]
+    return np.all(first[:, None] + offsets < np.array(array.shape)[:, None], axis=0)
+
+
+def shard_index(file: Path, n_chunks: int, data: bytes | None = None) -> np.ndarray | None:
+    """The (offset, nbytes) pairs [n_chunks, 2] of a shard file's index, read from its tail
+    (zarr's default: little-endian uint64 pairs, then their CRC32C; `data`: the file's bytes
+    when read already), or None when that CRC fails or an entry points past the chunk data."""
+    size = 16 * n_chunks + 4
+    if data is None:
+        with file.open("rb") as stream:
+            length = stream.seek(0, 2)
+            stream.seek(max(0, length - size))
+            tail = stream.read()
+    else:
+        length, tail = len(data), data[-size:]
+    if len(tail) < size or not _crc_ok(tail):
+        return None
+    index = np.frombuffer(tail[:-4], "<u8").reshape(n_chunks, 2)
+    written = index[:, 0] != EMPTY
+    if np.any(index[written, 0] + index[written, 1] > length - size):
+        return None
+    return index
+
+
+FAULTS = {
+    "missing": "is missing (deleted or never written)",
+    "empty": "is marked empty in its shard's index (never written)",
+    "crc": "fails its CRC32C checksum (damaged)",
+}
+
+
+def _shard_faults(path: Path, name: str, array: Any, verify: bool) -> Iterator[tuple[str, str]]:
+    """(where, fault) of the sharded `array` (member `name` of the store at `path`), shard by
+    shard: `shard <key>` missing, `shard <key> index` failing its CRC32C (a truncated or
+    damaged file), `shard <key> inner chunk <i>` empty and, with `verify`, failing its CRC32C.
+    A fault of a shard's file or index ends that shard's checks."""
+    for coords, key in _stored(array):
+        file = path / name / key
+        if not file.is_file():
+            yield f"shard {key}", "missing"
+            continue
+        inner = _inner(array, coords)
+        data = file.read_bytes() if verify else None
+        index = shard_index(file, len(inner), data)
+        if index is None:
+            yield f"shard {key} index", "crc"
+            continue
+        for i in np.flatnonzero(inner):
+            offset, nbytes = (int(v) for v in index[i])
+            if offset == EMPTY and nbytes == EMPTY:
+                yield f"shard {key} inner chunk {i}", "empty"
+            elif data is not None and not _crc_ok(data[offset : offset + nbytes]):
+                yield f"shard {key} inner chunk {i}", "crc"
+
+
+def bad_checksum(path: Path, name: str, array: Any) -> str | None:
+    """Where `array` (member `name` of the store at `path`) first fails a CRC32C: `chunk
+    <key>`, or, sharded, `shard <key> index` or `shard <key> inner chunk <i>`; None when
+    every checksum of the chunks on disk matches."""
+    if array.shards:
+        faults = _shard_faults(path, name, array, verify=True)
+        return next((where for where, fault in faults if fault == "crc"), None)
+    for _, key in _stored(array):
+        file = path / name / key
+        if file.is_file() and not _crc_ok(file.read_bytes()):
+            return f"chunk {key}"
     return None
 
 
 def zarr_problem(path: Path | str, group: Any = None, verify: bool = False) -> str | None:
-    """What makes the zarr store at `path` incomplete (a missing array, shape or chunk), or,
-    with `verify`, damaged (no manifest, a chunk whose bytes fail their CRC32C); None when
-    it is neither. `group` is the store already opened, if it is."""
+    """What makes the zarr store at `path` incomplete (a missing array, shape, chunk or shard,
+    a shard index that fails its CRC32C or lacks an inner chunk), or, with `verify`, damaged
+    (no manifest, a chunk whose bytes fail their CRC32C); None when it is neither. `group`
+    is the store already opened, if it is."""
     import zarr
 
     path = Path(path)
@@ -95,18 +180,21 @@ def zarr_problem(path: Path | str, group: Any = None, verify: bool = False) -> s
     for name, spec in dict(manifest or {}).items():
         if name not in arrays:
             return f"array '{name}' is missing"
-        array = arrays[name]
-        found = {"shape": list(array.shape), "chunks": list(array.chunks)}
+        found = _layout(arrays[name])
         if found != spec:
             return f"array '{name}' is {found}, its manifest says {spec}"
     for name, array in sorted(arrays.items()):
+        if array.shards:
+            first = next(_shard_faults(path, name, array, verify and _has_crc32c(array)), None)
+            if first is not None:
+                return f"array '{name}' {first[0]} {FAULTS[first[1]]}"
+            continue
         key = missing_chunk(path, name, array)
         if key is not None:
             return f"array '{name}' lacks chunk {key} (deleted or never written)"
-    for name, array in sorted(arrays.items()) if verify else ():
-        key = bad_checksum(path, name, array) if _has_crc32c(array) else None
+        key = bad_checksum(path, name, array) if verify and _has_crc32c(array) else None
         if key is not None:
-            return f"array '{name}' chunk {key} fails its CRC32C checksum (damaged)"
+            return f"array '{name}' {key} fails its CRC32C checksum (damaged)"
     return None
 
 

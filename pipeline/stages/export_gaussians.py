@@ -197,7 +197,7 @@ def run(
             prune_stale([out, previews_dir], keep, OUTPUT_SUFFIXES, "exports", prune)
         for path in track(mine, "exporting Gaussians"):
             scene = path.stem
-            views = read_views(path)
+            views = read_views(path, context_only=True)
             check_views(path, views)
             views = views.context_views(first_view(params, scene, len(views.context)))
             expected = fingerprint(  # the fusion overrides only when set: old exports stay done

@@ -29,7 +29,7 @@ from pipeline.core.ownership import STORE
 from pipeline.core.params import check, fingerprint_values, param, seed_param
 from pipeline.core.progress import StageTimer, console, track
 
-STORE_VERSION = 3
+STORE_VERSION = 4  # 4: image arrays in shard files
 RESIZES = ("ours", "released")
 RELEASED_FRAME = (640, 480)  # the official first resizes every colour frame to this (bicubic)
 RELEASED_MARGIN = 1.015  # the official crop shim's over-scale before its centre crop

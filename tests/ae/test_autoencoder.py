@@ -196,12 +196,17 @@ def test_bad_token_stores_are_one_line_errors(tmp_path: Path):
     garbled = write_store(tmp_path / "garbled" / "a.zarr", np.ones((2, 9, 16)))
     (garbled / "zarr.json").write_text("{not json")
     cases["zarr.json: not valid zarr metadata"] = lambda: open_token_stores(tmp_path / "garbled")
-    chunk = good / "tokens" / "c" / "1" / "0" / "0"
-    chunk.write_bytes(chunk.read_bytes()[:5])
+    shard = good / "tokens" / "c" / "1" / "0" / "0"
+    data = bytearray(shard.read_bytes())
+    data[5] ^= 0xFF
+    shard.write_bytes(bytes(data))
     stores = open_token_stores(tmp_path / "tokens", ["a"])
-    cases["array 'tokens' chunk c/1/0/0 fails its CRC32C checksum"] = lambda: (
+    cases["array 'tokens' shard c/1/0/0 inner chunk 0 fails its CRC32C checksum"] = lambda: (
         token_loader.read_frames(stores[0], 1)
     )
+    cut = write_store(tmp_path / "cut" / "a.zarr", np.ones((2, 9, 16))) / "tokens" / "c" / "1"
+    (cut / "0" / "0").write_bytes(data[:5])
+    cases["array 'tokens' shard c/1/0/0 index fails"] = lambda: open_token_stores(cut.parents[3])
     split = tmp_path / "split.txt"
     split.write_text("a\nmissing_scene\n")
     cases["lack a token store"] = lambda: open_token_stores(
