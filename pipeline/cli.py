@@ -109,36 +109,62 @@ def synth_command(
     synth.run_stage(params, load_top_level(DataRoots, params_file), out, params_file)
 
 
+@stage_command("index-scans")
+def index_scans_command(
+    scenes_root: Annotated[
+        Path,
+        typer.Option(
+            help="a folder of scene folders: <scene>/<scene>.sens (ScanNet's download) or the "
+            "export layout (color/ depth/ pose/ intrinsic/)"
+        ),
+    ] = Path("data/synth/scenes"),
+    splits_root: Annotated[
+        Path | None,
+        typer.Option(help="ScanNet's split files: index the scenes params [scenes] selects"),
+    ] = None,
+    out: Annotated[Path, typer.Option(help="the scan manifest written")] = Path("data/scans.json"),
+    params_file: ParamsOption = DEFAULT_PARAMS,
+) -> None:
+    """The scan manifest: each selected scan's layout, size, mtime, frames and header digest."""
+    from pipeline.artifacts.user_data import SceneSelection
+    from pipeline.core.params import load_section
+    from pipeline.stages import index_scans
+
+    selection = load_section(SceneSelection, "scenes", params_file)
+    index_scans.run(selection, scenes_root, out, splits_root)
+
+
 @stage_command("sample-frames")
 def sample_frames_command(
+    scans: Annotated[
+        Path | None,
+        typer.Option(help="the scan manifest index-scans wrote [default: data/scans.json]"),
+    ] = None,
     scenes_root: Annotated[
-        Path, typer.Option(help="a folder of scene folders in the ScanNet export layout")
-    ] = Path("data/synth/scenes"),
+        Path | None,
+        typer.Option(help="instead of --scans: every scene folder here, indexed in memory"),
+    ] = None,
     out: Annotated[Path, typer.Option(help="where <scene>.zarr view stores are written")] = Path(
         "data/views"
     ),
-    scene: Annotated[
-        str | None, typer.Option(help="process only this scene folder under --scenes-root")
-    ] = None,
-    splits_root: Annotated[
-        Path | None,
-        typer.Option(help="ScanNet's split files: process the scenes params [scenes] selects"),
-    ] = None,
+    scene: Annotated[str | None, typer.Option(help="process only this scene")] = None,
+    workers: Annotated[int, typer.Option(help="processes decoding a scene's frames")] = 1,
     prune: PruneOption = False,
     params_file: ParamsOption = DEFAULT_PARAMS,
     seed: SeedOption = None,
 ) -> None:
     """F frames per scene, uniform over frames with a finite pose, into `<out>/<scene>.zarr`."""
-    from pipeline.artifacts.user_data import SceneSelection
+    from pipeline.artifacts.scan_manifest import read_manifest
     from pipeline.core.params import load_section
     from pipeline.stages import sample_frames
 
     params = load_section(
         sample_frames.SampleFramesParams, "sample_frames", params_file, {"seed": seed}
     )
-    selection = load_section(SceneSelection, "scenes", params_file)
-    sample_frames.run(params, scenes_root, out, only_scene=scene, selection=selection,
-                      splits_root=splits_root, prune=prune)  # fmt: skip
+    if scans is not None and scenes_root is not None:
+        raise InputError(scans, "give --scans or --scenes-root, not both")
+    source = scenes_root or read_manifest(scans or Path("data/scans.json"))
+    sample_frames.run(params, source, out, only_scene=scene, prune=prune, workers=workers)
 
 
 @stage_command("make-tiny-vlm")

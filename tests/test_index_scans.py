@@ -8,6 +8,7 @@ import os
 from pathlib import Path
 
 import pytest
+from cli_harness import error_line, runner
 from scannet_factory import export_to_sens, make_scene
 
 from pipeline.artifacts.scan_manifest import (
@@ -16,6 +17,7 @@ from pipeline.artifacts.scan_manifest import (
     read_manifest,
     write_manifest,
 )
+from pipeline.cli import app
 from pipeline.core.errors import InputError
 
 
@@ -109,3 +111,37 @@ def test_a_bad_manifest_is_a_one_line_error(tmp_path: Path, text: str, problem: 
     path.write_text(text)
     with pytest.raises(InputError, match=problem):
         read_manifest(path)
+
+
+def index_args(scenes: Path, out: Path, params: Path) -> list[str]:
+    return ["index-scans", "--scenes-root", str(scenes), "--out", str(out), "--params", str(params)]
+
+
+def test_index_scans_is_byte_identical_on_a_rerun_and_follows_a_change(
+    scenes: Path, tmp_path: Path
+):
+    params = tmp_path / "params.yaml"
+    params.write_text("scenes: {}\n")
+    out = tmp_path / "data" / "scans.json"
+    first = runner.invoke(app, index_args(scenes, out, params))
+    assert first.exit_code == 0, first.output
+    before, stamp = out.read_bytes(), out.stat().st_mtime_ns
+    again = runner.invoke(app, index_args(scenes, out, params))
+    assert again.exit_code == 0 and "2 entries unchanged" in again.stderr, again.output
+    assert out.read_bytes() == before and out.stat().st_mtime_ns == stamp
+    assert sorted(p.name for p in out.parent.iterdir()) == ["scans.json"]  # no temporaries
+    bump(scenes / "scene0002_00" / "scene0002_00.sens")
+    assert runner.invoke(app, index_args(scenes, out, params)).exit_code == 0
+    old, new = json.loads(before)["scenes"], json.loads(out.read_text())["scenes"]
+    assert new["scene0001_00"] == old["scene0001_00"]
+    assert new["scene0002_00"]["digest"] != old["scene0002_00"]["digest"]
+
+
+def test_index_scans_names_a_bad_scan(scenes: Path, tmp_path: Path):
+    params = tmp_path / "params.yaml"
+    params.write_text("scenes: {}\n")
+    sens_file = scenes / "scene0002_00" / "scene0002_00.sens"
+    sens_file.write_bytes(sens_file.read_bytes()[:-200])
+    line = error_line(index_args(scenes, tmp_path / "scans.json", params), only_line=True)
+    assert line.startswith(f"{sens_file}: ") and "truncated" in line
+    assert not (tmp_path / "scans.json").exists()

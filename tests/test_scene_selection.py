@@ -9,6 +9,7 @@ from scannet_factory import make_scene
 from typer.testing import CliRunner
 
 from pipeline.artifacts.qa import Question
+from pipeline.artifacts.scan_manifest import read_manifest
 from pipeline.artifacts.user_data import SceneSelection, selected_scenes
 from pipeline.cli import app
 from pipeline.core.errors import InputError
@@ -46,21 +47,24 @@ def test_split_files_choose_the_scenes_and_a_missing_one_is_named(user: Path):
     assert list(every) == ["scene0000_00", "scene0011_00", "scene9999_00"]
 
 
-def test_sample_frames_skips_and_counts_absent_scenes(user: Path):
+def test_index_scans_skips_and_counts_absent_scenes(user: Path):
     params = user / "params.yaml"
     params.write_text("sample_frames:\n  count: 2\nscenes:\n  missing: skip\n")
     roots = ["--scenes-root", str(user / "scans"), "--splits-root", str(user / "splits")]
-    args = ["sample-frames", *roots, "--params", str(params)]
-    result = runner.invoke(app, [*args, "--out", str(user / "views")])
+    args = ["index-scans", *roots, "--params", str(params)]
+    result = runner.invoke(app, [*args, "--out", str(user / "scans.json")])
     assert result.exit_code == 0, result.output
     assert "skipped 1 listed scene(s) not in" in result.output and "scene0011_01" in result.output
+    assert read_manifest(user / "scans.json").scene_ids == ["scene0000_00", "scene0011_00"]
+    sample = ["sample-frames", "--scans", str(user / "scans.json"), "--params", str(params)]
+    assert runner.invoke(app, [*sample, "--out", str(user / "views")]).exit_code == 0
     assert sorted(p.name for p in (user / "views").iterdir()) == [
         "scene0000_00.zarr", "scene0011_00.zarr",
     ]  # fmt: skip
     params.write_text("sample_frames:\n  count: 2\nscenes: {}\n")
-    failed = runner.invoke(app, [*args, "--out", str(user / "views2")])
+    failed = runner.invoke(app, [*args, "--out", str(user / "scans2.json")])
     assert failed.exit_code == 2 and "scene0011_01: scene listed in" in failed.output
-    assert not (user / "views2").exists()
+    assert not (user / "scans2.json").exists()
 
 
 def test_answering_covers_the_questions_of_processed_scenes_only(tmp_path: Path, capsys):

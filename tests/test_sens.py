@@ -12,9 +12,12 @@ import pytest
 from PIL import Image
 from scannet_factory import export_to_sens, float32_texts, look_pose, make_scene, write_pose
 
+from pipeline.artifacts.scan_manifest import build_manifest
 from pipeline.artifacts.scannet import open_scene, read_color, read_depth
 from pipeline.artifacts.sens import color_jpeg, depth_mm, index_sens, write_sens
+from pipeline.artifacts.views import open_views, read_views
 from pipeline.core.errors import InputError
+from pipeline.stages.sample_frames import SampleFramesParams, run
 
 N = 5
 COLOR, DEPTH = (40, 30), (20, 15)
@@ -74,14 +77,18 @@ def test_open_scene_reads_a_sens_folder(sens_path: Path):
         open_scene(sens_path.parent, min_frames=5)
 
 
-def test_both_layouts_give_the_same_index_pixels_and_depth(tmp_path: Path):
-    export = make_scene(tmp_path / "export" / "scene0001_00", n_frames=4)
-    pose = look_pose(1)
+def both_layouts(tmp_path: Path, n_frames: int, lost: int) -> tuple[Path, Path]:
+    """(export, .sens) scene folders of the same frames, frame `lost` without a pose."""
+    export = make_scene(tmp_path / "export" / "scene0001_00", n_frames=n_frames)
+    pose = look_pose(lost)
     pose[0, 0] = -np.inf
-    write_pose(export / "pose" / "1.txt", pose)
+    write_pose(export / "pose" / f"{lost}.txt", pose)
     float32_texts(export)
-    a = open_scene(export)
-    b = open_scene(export_to_sens(export, tmp_path / "sens"))
+    return export, export_to_sens(export, tmp_path / "sens")
+
+
+def test_both_layouts_give_the_same_index_pixels_and_depth(tmp_path: Path):
+    a, b = (open_scene(folder) for folder in both_layouts(tmp_path, 4, lost=1))
     assert (a.layout, b.layout) == ("export", "sens")
     assert a.frame_ids.tolist() == b.frame_ids.tolist() == [0, 2, 3]
     assert a.dropped_nonfinite == b.dropped_nonfinite == 1
@@ -178,3 +185,47 @@ def test_intrinsics_outside_the_image_are_refused(tmp_path: Path):
     write_sens(path, [jpeg(0)], [depth(0)], poses()[:1], wide, K, COLOR)
     with pytest.raises(InputError, match="intrinsic_color: principal point .* outside"):
         open_scene(path.parent)
+
+
+def store_files(store: Path) -> dict[str, bytes]:
+    """Every file of a zarr store but the group's own metadata (which holds the stamps)."""
+    return {
+        str(p.relative_to(store)): p.read_bytes()
+        for p in sorted(store.rglob("*"))
+        if p.is_file() and p != store / "zarr.json"
+    }
+
+
+def stamps_aside(store: Path) -> dict:
+    attrs = dict(open_views(store).attrs)
+    return {k: v for k, v in attrs.items() if k not in ("fingerprint", "scan_digest")}
+
+
+def test_a_sens_scene_gives_the_views_store_of_its_export(tmp_path: Path):
+    export, sens_scene = both_layouts(tmp_path, 7, lost=2)
+    params = SampleFramesParams(count=3, pool=5, seed=1, splat_height=8, splat_width=8)
+    run(params, export.parent, tmp_path / "a")
+    run(params, sens_scene.parent, tmp_path / "b")
+    a, b = tmp_path / "a" / "scene0001_00.zarr", tmp_path / "b" / "scene0001_00.zarr"
+    va, vb = read_views(a), read_views(b)
+    for name in ("frame_ids", "c2w", "K", "rgb", "depth", "context"):
+        assert getattr(va, name).tobytes() == getattr(vb, name).tobytes(), name
+    assert 2 not in va.frame_ids.tolist()
+    assert stamps_aside(a) == stamps_aside(b)
+    assert store_files(a) == store_files(b)
+    digests = {open_views(s).attrs["scan_digest"] for s in (a, b)}
+    assert len(digests) == 2  # each store records the digest of the scan it came from
+
+
+def test_two_workers_write_the_store_one_writes(tmp_path: Path):
+    export = make_scene(tmp_path / "export" / "scene0001_00", n_frames=9)
+    sens_root = tmp_path / "sens"
+    export_to_sens(export, sens_root)
+    params = SampleFramesParams(count=4, pool=0, seed=2, splat_height=8, splat_width=8)
+    manifest = build_manifest(sens_root, [sens_root / "scene0001_00"])
+    run(params, manifest, tmp_path / "one", workers=1)
+    run(params, manifest, tmp_path / "two", workers=2)
+    one, two = tmp_path / "one" / "scene0001_00.zarr", tmp_path / "two" / "scene0001_00.zarr"
+    assert store_files(one) == store_files(two)
+    assert dict(open_views(one).attrs) == dict(open_views(two).attrs)
+    assert run(params, manifest, tmp_path / "two", workers=2) == []  # done: nothing decoded

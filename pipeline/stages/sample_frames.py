@@ -8,23 +8,34 @@ frame it writes the splat-model input: resized so that it covers the splat size,
 centre-cropped, with the intrinsics moved along (`resize: released`: the official
 preprocessing instead, `CropGeometry.released`). The VLM's 384 x 384 input is not stored:
 the stages that run the VLM decode it from the scan (`pipeline.artifacts.vlm_frames`).
+
+The scans come from the manifest `index-scans` wrote (`artifacts.scan_manifest`): a store's
+fingerprint is its scan's digest there (also its `scan_digest` attribute), the params and
+the frames chosen, so a rerun reads no image. Only the pool's frames are decoded, over
+`workers` processes, and put together in frame order.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
 import zlib
+from collections.abc import Iterator
+from concurrent.futures import Executor, ProcessPoolExecutor
+from contextlib import contextmanager
+from itertools import repeat
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
-from pipeline.artifacts.scannet import SceneIndex, open_scene, read_color, read_depth
+from pipeline.artifacts.scan_manifest import ScanEntry, ScanManifest, build_manifest
+from pipeline.artifacts.scannet import SceneIndex, read_color, read_depth
 from pipeline.artifacts.scene_files import scene_paths
-from pipeline.artifacts.user_data import SceneSelection, selected_scenes
 from pipeline.artifacts.views import Views, write_views
 from pipeline.core.atomic import atomic_path, output_root, prune_stale
-from pipeline.core.fingerprint import file_sha256, fingerprint, is_done, stamp_store
+from pipeline.core.errors import InputError
+from pipeline.core.fingerprint import fingerprint, is_done, stamp_store
 from pipeline.core.ownership import STORE
 from pipeline.core.params import check, fingerprint_values, param, seed_param
 from pipeline.core.progress import StageTimer, console, track
@@ -146,82 +157,118 @@ def choose_pool(n_usable: int, params: SampleFramesParams, scene_id: str):
     return pool, choose_frames(size, params.count, params.seed, scene_id)
 
 
-def sample_scene(scene: SceneIndex, params: SampleFramesParams) -> Views:
-    """Decode the pool of `scene` (indexed with `min_frames=params.count`)."""
-    picks, context = choose_pool(len(scene.frame_ids), params, scene.scene_id)
-    crop = CropGeometry.for_resize(
-        params.resize, scene.color_size, params.splat_width, params.splat_height
-    )
+def decode_frames(
+    scene: SceneIndex, frame_ids: np.ndarray, crop: CropGeometry
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The splat images (uint8 [n, h, w, 3]) and depth (float32 [n, h, w], None without
+    depth) of `frame_ids`, in their order; a worker's task."""
     rgb, depth = [], []
-    for frame_id in scene.frame_ids[picks]:
+    for frame_id in frame_ids:
         color = read_color(scene, int(frame_id))
         rgb.append(np.asarray(crop.apply_color(color)))
         if scene.has_depth:
             metres = Image.fromarray(read_depth(scene, int(frame_id)))
             depth.append(np.asarray(crop.apply(metres, Image.Resampling.NEAREST)))
+    return np.stack(rgb), np.stack(depth).astype(np.float32) if depth else None
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameWorkers:
+    """Where frames are decoded: here (`pool` None, one worker) or over a process pool."""
+
+    count: int
+    pool: Executor | None = None
+
+
+@contextmanager
+def frame_workers(count: int) -> Iterator[FrameWorkers]:
+    """`count` decoding processes (spawned: the parent may hold zarr's I/O threads); with
+    1, frames are decoded in this process."""
+    if count < 1:
+        raise InputError("--workers", f"must be at least 1, not {count}")
+    if count == 1:
+        yield FrameWorkers(1)
+        return
+    with ProcessPoolExecutor(count, mp_context=multiprocessing.get_context("spawn")) as pool:
+        yield FrameWorkers(count, pool)
+
+
+def decode_pool(
+    scene: SceneIndex, frame_ids: np.ndarray, crop: CropGeometry, workers: FrameWorkers
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """`decode_frames` of `frame_ids`, in chunks over the workers and put back in frame
+    order, so that the arrays are the same for any number of workers."""
+    if workers.pool is None:
+        return decode_frames(scene, frame_ids, crop)
+    chunks = np.array_split(frame_ids, min(len(frame_ids), 4 * workers.count))
+    parts = list(workers.pool.map(decode_frames, repeat(scene), chunks, repeat(crop)))
+    depth = None if parts[0][1] is None else np.concatenate([d for _, d in parts])
+    return np.concatenate([rgb for rgb, _ in parts]), depth
+
+
+def sample_scene(
+    scene: SceneIndex, params: SampleFramesParams, workers: FrameWorkers = FrameWorkers(1)
+) -> Views:
+    """Decode the pool of `scene` (indexed with `min_frames=params.count`)."""
+    picks, context = choose_pool(len(scene.frame_ids), params, scene.scene_id)
+    crop = CropGeometry.for_resize(
+        params.resize, scene.color_size, params.splat_width, params.splat_height
+    )
+    rgb, depth = decode_pool(scene, scene.frame_ids[picks], crop, workers)
     K = crop.intrinsics(scene.K_color, scene.color_size)
     return Views(
         scene_id=scene.scene_id,
         frame_ids=scene.frame_ids[picks],
         c2w=scene.c2w[picks],
         K=np.repeat(K[None], len(picks), axis=0),
-        rgb=np.stack(rgb),
+        rgb=rgb,
         source_size=scene.color_size,
         crop=crop.normalised_box(),
-        depth=np.stack(depth).astype(np.float32) if depth else None,
+        depth=depth,
         context=context,
     )
 
 
-def scene_fingerprint(scene: SceneIndex, params: SampleFramesParams) -> str:
-    """Identity of a scene's inputs and the params: the SHA-256 of the pool's colour (and
-    depth) files, which are all a store is decoded from, with every frame id and pose (they
-    decide the choice) and the intrinsics. Content, not sizes: a frame edited in place to the
-    same size changes it."""
+def scene_fingerprint(scene: SceneIndex, entry: ScanEntry, params: SampleFramesParams) -> str:
+    """Identity of a store: its scan's manifest digest (headers, poses, sizes and mtimes),
+    the params and the frames they choose; no image is read for it."""
     picks = scene.frame_ids[choose_pool(len(scene.frame_ids), params, scene.scene_id)[0]]
-    files = [scene.color_path(int(i)) for i in picks]
-    if scene.has_depth:
-        files += [scene.depth_path(int(i)) for i in picks]
     return fingerprint(
-        STORE_VERSION,
-        fingerprint_values(params),
-        scene.scene_id,
-        scene.frame_ids,
-        scene.c2w,
-        scene.K_color,
-        [file_sha256(path) for path in files],
+        STORE_VERSION, fingerprint_values(params), scene.scene_id, entry.digest, picks
     )
+
+
+def scans_in_memory(scenes_root: Path, only_scene: str | None = None) -> ScanManifest:
+    """The manifest of every scene folder of `scenes_root` (or only `only_scene`), built
+    here and not written: a run over a folder without `index-scans`."""
+    folders = scene_paths(scenes_root, "", "scene folder", only_scene).values()
+    return build_manifest(scenes_root, folders)
 
 
 def run(
     params: SampleFramesParams,
-    scenes_root: Path,
+    scans: ScanManifest | Path,
     out: Path,
     only_scene: str | None = None,
-    selection: SceneSelection | None = None,
-    splits_root: Path | None = None,
     prune: bool = False,
+    workers: int = 1,
 ) -> list[Path]:
-    """Write `<out>/<scene>.zarr` for every scene under `scenes_root`, or only `only_scene`,
-    or those the split files of `selection` in `splits_root` list. Stores of scenes not
-    processed now are kept, and counted, unless `prune` (and never with `only_scene`)."""
+    """Write `<out>/<scene>.zarr` for every scan of the manifest `scans`, or only
+    `only_scene`; `scans` a folder of scene folders instead: its scans indexed here
+    (`scans_in_memory`). Stores of scenes not processed now are kept, and counted, unless
+    `prune` (and never with `only_scene`). Frames are decoded over `workers` processes."""
     check(params, "sample_frames params")
     timer = StageTimer("sample-frames", "scenes")
-    if only_scene is not None or selection is None:
-        folders = scene_paths(scenes_root, "", "scene folder", only_scene)
-    else:
-        check(selection, "scenes params")
-        folders, absent = selected_scenes(selection, scenes_root, splits_root)
-        if absent:
-            shown = ", ".join(absent[:5]) + (" ..." if len(absent) > 5 else "")
-            console.print(f"sample-frames: skipped {len(absent)} listed scene(s) not in "
-                          f"{scenes_root} (scenes.missing: skip): {shown}", highlight=False)
-    scenes = [open_scene(folder, min_frames=params.count) for folder in folders.values()]
+    if not isinstance(scans, ScanManifest):
+        scans = scans_in_memory(Path(scans), only_scene)
+    scene_ids = scans.scene_ids if only_scene is None else [only_scene]
+    entries = [scans.entry(s) for s in scene_ids]
+    scenes = [scans.open(s, min_frames=params.count) for s in scene_ids]
     written, skipped, frames = [], 0, 0
-    with output_root(out):
+    with output_root(out), frame_workers(workers) as decoders:
         if only_scene is None:
             prune_stale([out], {s.scene_id for s in scenes}, (".zarr",), "views stores", prune)
-        for scene in track(scenes, "sampling frames"):
+        for scene, entry in track(list(zip(scenes, entries, strict=True)), "sampling frames"):
             if scene.dropped_nonfinite:
                 console.print(
                     f"{scene.scene_id}: dropped {scene.dropped_nonfinite} frames with a "
@@ -229,13 +276,14 @@ def run(
                     highlight=False,
                 )
             store = Path(out) / f"{scene.scene_id}.zarr"
-            expected = scene_fingerprint(scene, params)
+            expected = scene_fingerprint(scene, entry, params)
             if is_done(store, expected):
                 skipped += 1
                 continue
-            views = sample_scene(scene, params)
+            views = sample_scene(scene, params, decoders)
             with atomic_path(store, STORE) as tmp:
-                write_views(tmp, views, {"version": STORE_VERSION})
+                attrs = {"version": STORE_VERSION, "scan_digest": entry.digest}
+                write_views(tmp, views, attrs)
                 stamp_store(tmp, expected)
             written.append(store)
             frames += len(views.frame_ids)

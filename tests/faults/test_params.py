@@ -429,7 +429,8 @@ def test_a_section_that_is_not_a_mapping_is_refused(workdir: Path, value: str, s
 
 def test_a_section_the_command_reads_must_be_there(workdir: Path):
     expected = "other.yaml: section 'scenes' is missing (`scenes: {}` gives its defaults)"
-    fails_with(workdir, SAMPLE, expected, "sample_frames:\n  count: 2\n")
+    index = ["index-scans", "--scenes-root", "scenes", "--out", "scans.json"]
+    fails_with(workdir, index, expected, "sample_frames:\n  count: 2\n")
     expected = "other.yaml: section 'select_tokens' is missing (`select_tokens: {}` gives its "
     fails_with(workdir, ["select-tokens", "--out", "s"], expected + "defaults)", "sampler: fps\n")
 

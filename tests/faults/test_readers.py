@@ -97,9 +97,9 @@ def scenes(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
-def sample_args(scenes: Path, root: Path, *extra: str) -> list[str]:
-    text = "sample_frames:\n  count: 2\nscenes:\n  splits: [val]\n"
-    return ["sample-frames", "--scenes-root", str(scenes), "--out", str(root / "views"),
+def index_args(scenes: Path, root: Path, *extra: str) -> list[str]:
+    text = "scenes:\n  splits: [val]\n"
+    return ["index-scans", "--scenes-root", str(scenes), "--out", str(root / "scans.json"),
             "--params", str(params(root, text)), *extra]  # fmt: skip
 
 
@@ -108,7 +108,7 @@ def test_a_split_file_of_bad_bytes_is_one_line(scenes: Path, tmp_path: Path):
     split.parent.mkdir()
     data = f"{SCENE}\nscene\xff0001_00\n".encode("latin-1")
     split.write_bytes(data)
-    args = sample_args(scenes, tmp_path, "--splits-root", str(split.parent))
+    args = index_args(scenes, tmp_path, "--splits-root", str(split.parent))
     assert error_line(args, tmp_path) == f"{split}: not valid UTF-8 (byte {data.index(0xFF) + 1})"
 
 
@@ -116,9 +116,9 @@ def test_a_split_file_with_a_bom_finds_its_first_scene(scenes: Path, tmp_path: P
     split = tmp_path / "splits" / "scannetv2_val.txt"
     split.parent.mkdir()
     split.write_bytes(b"\xef\xbb\xbf" + f"{SCENE}\n".encode())
-    result = runner.invoke(app, sample_args(scenes, tmp_path, "--splits-root", str(split.parent)))
+    result = runner.invoke(app, index_args(scenes, tmp_path, "--splits-root", str(split.parent)))
     assert result.exit_code == 0, result.output
-    assert (tmp_path / "views" / f"{SCENE}.zarr").is_dir()
+    assert SCENE in (tmp_path / "scans.json").read_text()
 
 
 @pytest.mark.parametrize("reader", ["scanqa", "msqa", "sqa3d questions", "sqa3d annotations"])
