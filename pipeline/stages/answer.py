@@ -22,7 +22,7 @@ from pathlib import Path
 from pipeline.artifacts.qa import Question, answers_name, read_dataset
 from pipeline.artifacts.scene_files import scene_paths
 from pipeline.core.atomic import atomic_path, output_root
-from pipeline.core.distributed import Shard, barrier, process_group
+from pipeline.core.distributed import DEFAULT_TIMEOUT_S, Shard, barrier, process_group
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, is_done, read_stamp, write_sidecar
 from pipeline.core.ownership import STAMPED_FILE
@@ -135,8 +135,10 @@ def run(
     device: str = "auto",
     lora_dir: Path | None = None,
     shard: Shard | None = None,
+    timeout_s: float = DEFAULT_TIMEOUT_S,
 ) -> list[Path]:
-    """`<out>/<dataset>.jsonl` for each of `params.datasets`; returns the files rank 0 wrote."""
+    """`<out>/<dataset>.jsonl` for each of `params.datasets`; returns the files rank 0 wrote.
+    A rank waits up to `timeout_s` at each barrier for the slowest one."""
     check(params, "answer params")
     shard = shard or Shard.from_env()
     out = Path(out)
@@ -152,7 +154,7 @@ def run(
     )
     answerer: Answerer | None = None
     written, count, skipped = [], 0, 0
-    with process_group(device) as (_, _, torch_device), output_root(out):
+    with process_group(device, timeout_s) as (_, _, torch_device), output_root(out):
         present = {d: present_questions(d, q, Path(inputs.selected)) for d, q in datasets.items()}
         runs = [(d, blind) for d in datasets for blind in (False, True)[: 1 + params.blind]]
         for dataset, blind in runs:

@@ -39,7 +39,7 @@ from pipeline.autoencoder.model import (
 )
 from pipeline.autoencoder.released import load_released_autoencoder
 from pipeline.core.atomic import atomic_path
-from pipeline.core.distributed import process_group, sum_over_ranks
+from pipeline.core.distributed import DEFAULT_TIMEOUT_S, process_group, sum_over_ranks
 from pipeline.core.errors import InputError
 from pipeline.core.ownership import SAFETENSORS, distinct_outputs, json_with
 from pipeline.core.params import check, param, seed_param
@@ -214,6 +214,7 @@ def adopt_released(
     out: Path,
     live_dir: Path | None,
     device: str,
+    timeout_s: float = DEFAULT_TIMEOUT_S,
 ) -> dict[str, object]:
     """The released autoencoder at `path` in place of a trained one: scored on the held-out
     tokens as training scores its best epoch; metrics (one dvclive step) and model written
@@ -222,7 +223,7 @@ def adopt_released(
     if model.config.in_dim != stores[0].dim:
         raise InputError(path, f"takes {model.config.in_dim}-d tokens, the token stores hold "
                                f"{stores[0].dim}-d ones (set extract_tokens.model)")  # fmt: skip
-    with process_group(device) as (rank, world, target):
+    with process_group(device, timeout_s) as (rank, world, target):
         loader = TokenLoader(
             stores, split.heldout, params.eval_batch_size, shuffle=False, equal_shards=False,
             seed=params.seed, rank=rank, world_size=world, buffer_frames=params.buffer_frames,
@@ -262,10 +263,12 @@ def run(
     device: str = "auto",
     skip_missing: bool = False,
     released: Path | None = None,
+    timeout_s: float = DEFAULT_TIMEOUT_S,
 ) -> dict[str, object]:
     """Train on the stores under `tokens_dir` (only those in `split_file`, when given; with
     `skip_missing`, the listed scenes without a store are left out and counted); with
-    `released`, adopt that checkpoint instead (`adopt_released`).
+    `released`, adopt that checkpoint instead (`adopt_released`). Under torchrun the ranks'
+    collectives time out after `timeout_s`.
 
     Writes `<out>/model.safetensors`, `<out>/config.json` and `<out>/metrics.json`; returns
     the metrics.
@@ -281,13 +284,14 @@ def run(
     stores = open_token_stores(Path(tokens_dir), scene_ids, where=split_file)
     split = split_tokens(stores, params)
     if released is not None:
-        return adopt_released(Path(released), stores, split, params, Path(out), live_dir, device)
+        return adopt_released(Path(released), stores, split, params, Path(out), live_dir, device,
+                              timeout_s)  # fmt: skip
     config = AutoencoderConfig(
         in_dim=stores[0].dim,
         encoder_dims=tuple(params.encoder_dims),
         decoder_dims=tuple(params.decoder_dims),
     )
-    with process_group(device) as (rank, world, target):
+    with process_group(device, timeout_s) as (rank, world, target):
         if len(split.train) < world:
             raise InputError(tokens_dir, f"{len(split.train)} training frames for {world} ranks")
         seed_everything(params.seed)

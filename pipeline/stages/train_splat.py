@@ -40,7 +40,7 @@ from pipeline.artifacts.trained_scenes import write_trained_scenes
 from pipeline.artifacts.user_data import keep_present
 from pipeline.core import integrity
 from pipeline.core.atomic import atomic_path
-from pipeline.core.distributed import mean_over_ranks, process_group
+from pipeline.core.distributed import DEFAULT_TIMEOUT_S, mean_over_ranks, process_group
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import file_sha256, fingerprint, identity
 from pipeline.core.ownership import distinct_outputs, json_with
@@ -277,6 +277,7 @@ def adopt_released(
     metrics_path: Path | None,
     live_dir: Path | None,
     device: str,
+    timeout_s: float = DEFAULT_TIMEOUT_S,
 ) -> dict[str, Any]:
     """The released 3D model at `path` in place of a trained one: scored as the end of training
     scores (one dvclive step), written as train-splat writes; `steps`, `schedule_steps` and
@@ -287,7 +288,7 @@ def adopt_released(
         raise InputError(path, f"its codes are {model.cfg.code_dim}-d, the targets' {code_dim}-d "
                                "(released.autoencoder_pth must be its autoencoder)")  # fmt: skip
     state = copy.deepcopy(model.state_dict())  # the released backbone's BatchNorm updates its stats
-    with process_group(device) as (rank, world, target):
+    with process_group(device, timeout_s) as (rank, world, target):
         loss_fn = SplatLoss(params.loss, params.lpips_net, model.cfg.mode).to(target)
         final = evaluate(model.to(target), loss_fn, scenes, params, target)
         metrics: dict[str, Any] = {
@@ -325,11 +326,13 @@ def run(
     device: str = "auto",
     released: tuple[Path, ImportCheckpointParams] | None = None,
     skip_missing: bool = False,
+    timeout_s: float = DEFAULT_TIMEOUT_S,
 ) -> dict[str, Any]:
     """Train on the scenes of `params.scene_list` (every scene under `views_dir`, when null;
     with `skip_missing`, listed scenes without a views store are left out and counted), or
     adopt `released` (the checkpoint and its import params; `adopt_released`); returns the
-    metrics. The model folder records the scenes trained on (`train_scenes.txt`)."""
+    metrics. The model folder records the scenes trained on (`train_scenes.txt`). Under
+    torchrun the ranks' collectives time out after `timeout_s`."""
     check(params, "train_splat params")
     distinct_outputs(out, checkpoints_dir, metrics_path, live_dir)
     MODEL_FOLDER.check(Path(out))  # before training: a path that is not ours fails at once
@@ -347,12 +350,12 @@ def run(
         raise InputError(targets_dir, f"targets disagree on the code size: {sorted(code_dims)}")
     if released is not None:
         return adopt_released(*released, scenes, params, Path(out), metrics_path, live_dir,
-                              device)  # fmt: skip
+                              device, timeout_s)  # fmt: skip
     cfg = dataclasses.replace(params.model, code_dim=code_dims.pop())
     run_id = run_fingerprint(params, scenes)
     checkpoints_dir = Path(checkpoints_dir)
     timer = StageTimer("train-splat", "steps")
-    with process_group(device) as (rank, world, target):
+    with process_group(device, timeout_s) as (rank, world, target):
         seed_everything(params.seed)
         loss_fn = SplatLoss(params.loss, params.lpips_net, cfg.mode).to(target)
         model = build_model(cfg).to(target)
