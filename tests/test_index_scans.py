@@ -51,7 +51,8 @@ def test_the_manifest_records_layout_size_frames_and_digest(scenes: Path, tmp_pa
     sens_file = scenes / "scene0002_00" / "scene0002_00.sens"
     assert sens["bytes"] == sens_file.stat().st_size
     assert sens["mtime_ns"] == sens_file.stat().st_mtime_ns
-    assert set(export) == {"layout", "bytes", "mtime_ns", "frames", "digest"}
+    assert set(export) == {"layout", "bytes", "mtime_ns", "inode", "frames", "digest"}
+    assert sens["inode"] == sens_file.stat().st_ino
     manifest = read_manifest(path)
     assert manifest.scene_ids == ["scene0001_00", "scene0002_00"]
     assert manifest.entry("scene0002_00").digest == sens["digest"]
@@ -71,6 +72,12 @@ def test_an_unchanged_entry_is_reused_and_a_changed_one_is_not(scenes: Path):
     os.utime(sens_file, ns=(stat.st_atime_ns, stat.st_mtime_ns))
     assert index_scan(sens_dir, first.entries["scene0002_00"]) is first.entries["scene0002_00"]
     assert index_scan(sens_dir).digest != first.entries["scene0002_00"].digest
+    # another file put in its place with the same size and mtime: indexed again
+    replacement = sens_dir / "new.sens"
+    replacement.write_bytes(sens_file.read_bytes())
+    os.utime(replacement, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+    replacement.replace(sens_file)
+    assert index_scan(sens_dir, first.entries["scene0002_00"]) is not first.entries["scene0002_00"]
     # a touched file: indexed again, another digest
     bump(sens_file)
     again = build_manifest(scenes, folders(scenes), first)

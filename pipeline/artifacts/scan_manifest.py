@@ -3,14 +3,17 @@ and a cheap content identity of each, so that later stages neither walk nor hash
 
     {"version": 1, "scenes_root": "<as given>",
      "scenes": {"<scene>": {"layout": "sens" | "export", "bytes": ..., "mtime_ns": ...,
-                            "frames": ..., "digest": "<sha256>"}}}
+                            "inode": ..., "frames": ..., "digest": "<sha256>"}}}
 
-`bytes` and `mtime_ns` are the `.sens` file's size and mtime, or the total size and the
-newest mtime of the export's files and folders (`color/ depth/ pose/ intrinsic/`). The
-`digest` is of those two with, for a `.sens`, every header byte (the file header and every
-frame's pose, timestamps and byte counts, read by seeking); for an export, every file's
-relative name, size and mtime and the pose and intrinsic texts. An entry whose bytes and
-mtime are unchanged is reused as it is, so reindexing all of ScanNet takes seconds.
+`bytes`, `mtime_ns` and `inode` are the `.sens` file's size, mtime and inode, or the total
+size and the newest mtime of the export's files and folders (`color/ depth/ pose/
+intrinsic/`; a file added, removed or renamed moves its folder's mtime) and the scene
+folder's inode. The `digest` is of the size and mtime with, for a `.sens`, every header byte
+(the file header and every frame's pose, timestamps and byte counts, read by seeking); for
+an export, every file's relative name, size and mtime and the pose and intrinsic texts. The
+inode is left out of it, so a copy that keeps mtimes keeps the digest. An entry whose
+bytes, mtime and inode are unchanged is reused as it is, so reindexing all of ScanNet takes
+seconds.
 Consumers read it with `read_manifest` and open a scan with `ScanManifest.open`, which
 refuses a scan changed since it was indexed.
 """
@@ -45,8 +48,14 @@ class ScanEntry:
     layout: str  # "sens" or "export"
     bytes: int
     mtime_ns: int
+    inode: int
     frames: int  # every frame of the scan, usable or not
     digest: str
+
+    @property
+    def stat(self) -> tuple[str, int, int, int]:
+        """What `scan_stat` finds while the scan is unchanged."""
+        return self.layout, self.bytes, self.mtime_ns, self.inode
 
 
 def _export_files(folder: Path) -> list[tuple[str, os.stat_result]]:
@@ -65,17 +74,17 @@ def _export_files(folder: Path) -> list[tuple[str, os.stat_result]]:
     return sorted(found, key=lambda item: item[0])
 
 
-def scan_stat(folder: Path) -> tuple[str, int, int]:
-    """(layout, bytes, mtime_ns) of the scan in scene folder `folder`, from stats alone."""
+def scan_stat(folder: Path) -> tuple[str, int, int, int]:
+    """(layout, bytes, mtime_ns, inode) of the scan in scene folder `folder`, from stats."""
     if not folder.is_dir():
         raise InputError(folder, "scene folder not found")
     sens = sens_file(folder)
     if sens.is_file():
         stat = sens.stat()
-        return "sens", stat.st_size, stat.st_mtime_ns
+        return "sens", stat.st_size, stat.st_mtime_ns, stat.st_ino
     files = _export_files(folder)
     size = sum(stat.st_size for name, stat in files if "/" in name)
-    return "export", size, max(stat.st_mtime_ns for _, stat in files)
+    return "export", size, max(stat.st_mtime_ns for _, stat in files), folder.stat().st_ino
 
 
 def _export_digest(folder: Path) -> tuple[int, str]:
@@ -92,20 +101,19 @@ def _export_digest(folder: Path) -> tuple[int, str]:
 
 
 def index_scan(folder: Path, previous: ScanEntry | None = None) -> ScanEntry:
-    """The manifest entry of the scan in `folder`: `previous` itself when its layout, bytes
-    and mtime are what the folder has now, else read from the headers (and texts) again."""
-    layout, size, mtime_ns = scan_stat(folder)
-    if previous is not None and (previous.layout, previous.bytes, previous.mtime_ns) == (
-        layout, size, mtime_ns
-    ):  # fmt: skip
+    """The manifest entry of the scan in `folder`: `previous` itself when its layout, bytes,
+    mtime and inode are what the folder has now, else read from the headers (and texts)."""
+    stat = scan_stat(folder)
+    if previous is not None and previous.stat == stat:
         return previous
+    layout, size, mtime_ns, inode = stat
     if layout == "sens":
         index = index_sens(sens_file(folder))
         frames, part = index.n_frames, index.headers_sha256
     else:
         frames, part = _export_digest(folder)
     digest = fingerprint(MANIFEST_VERSION, layout, size, mtime_ns, part)
-    return ScanEntry(layout, size, mtime_ns, frames, digest)
+    return ScanEntry(layout, size, mtime_ns, inode, frames, digest)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,11 +140,11 @@ class ScanManifest:
 
     def open(self, scene_id: str, min_frames: int = 1) -> SceneIndex:
         """Index the scan of `scene_id` (`scannet.open_scene`), after checking that its size
-        and mtime are still those of its entry."""
+        and mtime are still those of its entry (not its inode: a copy is the same scan)."""
         entry = self.entry(scene_id)
         folder = self.folder(scene_id)
         scan = sens_file(folder) if entry.layout == "sens" else folder
-        if scan_stat(folder) != (entry.layout, entry.bytes, entry.mtime_ns):
+        if scan_stat(folder)[:3] != entry.stat[:3]:
             raise InputError(scan, "changed since index-scans (size/mtime); rerun `dvc repro`")
         return open_scene(folder, min_frames)
 
@@ -173,7 +181,7 @@ def _entry(path: Path, scene_id: str, value: object) -> ScanEntry:
     fields = {f.name: f.type for f in dataclasses.fields(ScanEntry)}
     if not isinstance(value, dict) or set(value) != set(fields):
         raise InputError(path, f"scene {scene_id!r}: an entry needs exactly {sorted(fields)}")
-    ints = ("bytes", "mtime_ns", "frames")
+    ints = ("bytes", "mtime_ns", "inode", "frames")
     if (value["layout"] not in LAYOUTS or not isinstance(value["digest"], str)
             or not all(type(value[k]) is int and value[k] >= 0 for k in ints)):  # fmt: skip
         raise InputError(path, f"scene {scene_id!r}: malformed entry {value}")
