@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_harness import error_line
 from PIL import Image
 from scannet_factory import export_to_sens, float32_texts, look_pose, make_scene, write_pose
 
@@ -229,3 +230,18 @@ def test_two_workers_write_the_store_one_writes(tmp_path: Path):
     assert store_files(one) == store_files(two)
     assert dict(open_views(one).attrs) == dict(open_views(two).attrs)
     assert run(params, manifest, tmp_path / "two", workers=2) == []  # done: nothing decoded
+
+
+def test_a_bad_frame_in_a_worker_is_the_one_line_error(tmp_path: Path):
+    export = make_scene(tmp_path / "export" / "scene0001_00", n_frames=6)
+    sens_scene = export_to_sens(export, tmp_path / "sens")
+    sens_path = sens_scene / "scene0001_00.sens"
+    index = index_sens(sens_path)
+    _patch(sens_path, int(index.color_offset[4]), b"\x00" * 8)
+    params = tmp_path / "params.yaml"
+    params.write_text("sample_frames:\n  count: 3\n  splat_height: 8\n  splat_width: 8\n")
+    args = ["sample-frames", "--scenes-root", str(sens_scene.parent), "--workers", "2",
+            "--out", str(tmp_path / "views"), "--params", str(params)]  # fmt: skip
+    line = error_line(args, only_line=True)
+    assert line.startswith(f"{sens_path}: frame 4: unreadable or truncated JPEG"), line
+    assert not (tmp_path / "views").exists()

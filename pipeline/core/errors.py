@@ -13,6 +13,11 @@ class InputError(Exception):
         self.problem = problem
         super().__init__(f"{self.path}: {problem}")
 
+    def __reduce__(self) -> tuple:
+        """Pickled as (path, problem), so that one raised in a worker process reaches the
+        parent as it was (sample-frames' `--workers`)."""
+        return type(self), (self.path, self.problem)
+
 
 def first_line(err: BaseException) -> str:
     """An exception's message cut to its first line (its class name when it has none), for
