@@ -135,16 +135,17 @@ def train_both(stores: tuple[Path, Path]) -> list[list[float]]:
 def test_a_flipped_byte_in_a_codes_chunk_is_caught_when_read(stores, tmp_path):
     views, targets = write_scene(tmp_path, frames=4)
     store = targets / "wall0000_00.zarr"
-    chunk = store / "codes" / "c" / "2" / "0" / "0" / "0"
-    data = bytearray(chunk.read_bytes())
+    shard = store / "codes" / "c" / "2" / "0" / "0" / "0"  # a shard of one frame
+    data = bytearray(shard.read_bytes())
     data[len(data) // 2] ^= 0xFF
-    chunk.write_bytes(bytes(data))
+    shard.write_bytes(bytes(data))
     (scene,) = open_scenes(views, targets)  # opening checks presence, not bytes
     scene.frames(np.array([0, 1, 3]))
     with pytest.raises(InputError) as err:
         scene.frames(np.array([3, 2]))
     message = str(err.value)
-    assert message == f"{store}: array 'codes' chunk c/2/0/0/0 fails its CRC32C checksum (damaged)"
+    where = "array 'codes' shard c/2/0/0/0 inner chunk 0"
+    assert message == f"{store}: {where} fails its CRC32C checksum (damaged)"
 
 
 def test_frames_that_disagree_are_caught_at_open(tmp_path):

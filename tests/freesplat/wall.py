@@ -15,7 +15,7 @@ import numpy as np
 import zarr
 
 from pipeline.artifacts.views import Views, write_views
-from pipeline.artifacts.zarr_groups import create_array
+from pipeline.artifacts.zarr_groups import create_array, create_frames
 from pipeline.core.fingerprint import stamp_store
 
 WALL_Z = 3.0
@@ -95,8 +95,8 @@ def write_scene(
     )
     write_views(root / "views" / f"{name}.zarr", views, {})
     group = zarr.open_group(root / "targets" / f"{name}.zarr", mode="w", zarr_format=3)
-    codes = np.stack(codes).astype(np.float16)  # chunked by frame, as encode-targets writes
-    create_array(group, "codes", codes.shape, codes.dtype, (1, *codes.shape[1:]))[...] = codes
+    codes = np.stack(codes).astype(np.float16)  # sharded by frame, as encode-targets writes
+    create_frames(group, "codes", codes.shape, codes.dtype)[...] = codes
     create_array(group, "frame_ids", views.frame_ids.shape, "int64")[...] = views.frame_ids
     for store in (root / "views" / f"{name}.zarr", root / "targets" / f"{name}.zarr"):
         stamp_store(store, f"wall {name}")  # finished, as the stages leave their stores
