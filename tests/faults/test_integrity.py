@@ -91,15 +91,15 @@ def encode_args(root: Path) -> list[str]:
 
 
 # ------------------------------------------------------------------------------------------
-# a deleted chunk: an error naming the array and chunk, and a rerun rebuilds that scene
+# a deleted shard: an error naming the array and shard, and a rerun rebuilds that scene
 
 
-def test_deleted_views_chunk_is_named_and_rebuilt(chain: Path, tmp_path: Path):
+def test_deleted_views_shard_is_named_and_rebuilt(chain: Path, tmp_path: Path):
     root = copy(chain, tmp_path, "views", "models")
     store = root / "views" / f"{SCENES[1]}.zarr"
-    (store / "rgb" / "c" / "1" / "0" / "0" / "0").unlink()
+    (store / "rgb" / "c" / "0" / "0" / "0" / "0").unlink()  # all its frames: one shard
     assert error_line(extract_args(root)) == (
-        f"{store}: damaged views store: array 'rgb' lacks chunk c/1/0/0/0 "
+        f"{store}: damaged views store: array 'rgb' shard c/0/0/0/0 is missing "
         "(deleted or never written)"
     )
     assert [p.name for p in (root / "tokens2").iterdir()] == [f"{SCENES[0]}.zarr"]  # finished
@@ -108,12 +108,12 @@ def test_deleted_views_chunk_is_named_and_rebuilt(chain: Path, tmp_path: Path):
     assert digest(root / "views") == digest(chain / "views")
 
 
-def test_deleted_token_chunk_is_named_and_rebuilt(chain: Path, tmp_path: Path):
+def test_deleted_token_shard_is_named_and_rebuilt(chain: Path, tmp_path: Path):
     root = copy(chain, tmp_path, "views", "tokens", "ae")
     store = root / "tokens" / f"{SCENES[0]}.zarr"
-    (store / "tokens" / "c" / "2" / "0" / "0").unlink()
+    (store / "tokens" / "c" / "2" / "0" / "0").unlink()  # a shard of one frame
     assert error_line(encode_args(root)) == (
-        f"{store}: damaged token store: array 'tokens' lacks chunk c/2/0/0 "
+        f"{store}: damaged token store: array 'tokens' shard c/2/0/0 is missing "
         "(deleted or never written)"
     )
     params = ExtractTokensParams(model=str(chain / "models/tiny"), batch_size=2)
@@ -122,14 +122,14 @@ def test_deleted_token_chunk_is_named_and_rebuilt(chain: Path, tmp_path: Path):
     assert digest(root / "tokens") == digest(chain / "tokens")
 
 
-def test_deleted_targets_chunk_is_named_and_rebuilt(chain: Path, tmp_path: Path):
+def test_deleted_targets_shard_is_named_and_rebuilt(chain: Path, tmp_path: Path):
     root = copy(chain, tmp_path, "views", "tokens", "ae", "targets")
     store = root / "targets" / f"{SCENES[1]}.zarr"
     (store / "codes" / "c" / "0" / "0" / "0" / "0").unlink()
     with pytest.raises(InputError) as err:
         open_scene(root / "views" / f"{SCENES[1]}.zarr", store)
     assert str(err.value) == (
-        f"{store}: damaged targets store: array 'codes' lacks chunk c/0/0/0/0 "
+        f"{store}: damaged targets store: array 'codes' shard c/0/0/0/0 is missing "
         "(deleted or never written)"
     )
     written = encode_targets.run(
@@ -155,9 +155,10 @@ def test_a_deleted_array_is_not_done(chain: Path, tmp_path: Path):
 def test_flipped_bytes_in_a_views_chunk_fail_their_checksum(chain: Path, tmp_path: Path):
     root = copy(chain, tmp_path, "views", "models")
     store = root / "views" / f"{SCENES[0]}.zarr"
-    flip(store / "rgb" / "c" / "0" / "0" / "0" / "0", 40)
+    flip(store / "rgb" / "c" / "0" / "0" / "0" / "0", 40)  # in the shard's first frame
     line = error_line(extract_args(root))
-    assert line == f"{store}: array 'rgb' chunk c/0/0/0/0 fails its CRC32C checksum (damaged)"
+    where = "array 'rgb' shard c/0/0/0/0 inner chunk 0"
+    assert line == f"{store}: {where} fails its CRC32C checksum (damaged)"
     with pytest.raises(InputError, match="checksum"):
         read_views(store)
 
@@ -165,9 +166,10 @@ def test_flipped_bytes_in_a_views_chunk_fail_their_checksum(chain: Path, tmp_pat
 def test_flipped_bytes_in_a_token_chunk_fail_their_checksum(chain: Path, tmp_path: Path):
     root = copy(chain, tmp_path, "tokens", "ae")
     store = root / "tokens" / f"{SCENES[1]}.zarr"
-    flip(store / "tokens" / "c" / "1" / "0" / "0", 100)
+    flip(store / "tokens" / "c" / "1" / "0" / "0", 100)  # a shard of one frame
     line = error_line(encode_args(root))
-    assert line == f"{store}: array 'tokens' chunk c/1/0/0 fails its CRC32C checksum (damaged)"
+    where = "array 'tokens' shard c/1/0/0 inner chunk 0"
+    assert line == f"{store}: {where} fails its CRC32C checksum (damaged)"
     assert [p.name for p in (root / "targets2").iterdir()] == [f"{SCENES[0]}.zarr"]  # finished
 
 
