@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 import zarr
-from conftest import sample_scenes
+from sampled_scenes import sample_scenes
 
 from pipeline.artifacts.scan_manifest import read_manifest
 from pipeline.artifacts.scannet import read_color
