@@ -263,19 +263,18 @@ def run(
         scans = scans_in_memory(Path(scans), only_scene)
     scene_ids = scans.scene_ids if only_scene is None else [only_scene]
     entries = [scans.entry(s) for s in scene_ids]
-    scenes = [scans.open(s, min_frames=params.count) for s in scene_ids]
     written, skipped, frames = [], 0, 0
     with output_root(out), frame_workers(workers) as decoders:
         if only_scene is None:
-            prune_stale([out], {s.scene_id for s in scenes}, (".zarr",), "views stores", prune)
-        for scene, entry in track(list(zip(scenes, entries, strict=True)), "sampling frames"):
+            prune_stale([out], set(scene_ids), (".zarr",), "views stores", prune)
+        for scene_id, entry in track(list(zip(scene_ids, entries, strict=True)), "sampling frames"):
+            scene = scans.open(scene_id, min_frames=params.count)  # one scene's index at a time
             if scene.dropped_nonfinite:
                 console.print(
-                    f"{scene.scene_id}: dropped {scene.dropped_nonfinite} frames with a "
-                    "non-finite pose",
+                    f"{scene_id}: dropped {scene.dropped_nonfinite} frames with a non-finite pose",
                     highlight=False,
                 )
-            store = Path(out) / f"{scene.scene_id}.zarr"
+            store = Path(out) / f"{scene_id}.zarr"
             expected = scene_fingerprint(scene, entry, params)
             if is_done(store, expected):
                 skipped += 1
@@ -287,5 +286,5 @@ def run(
                 stamp_store(tmp, expected)
             written.append(store)
             frames += len(views.frame_ids)
-    timer.summary(len(scenes), f"{frames} frames written, {skipped} scenes already done")
+    timer.summary(len(scene_ids), f"{frames} frames written, {skipped} scenes already done")
     return written
