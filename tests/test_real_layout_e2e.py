@@ -120,7 +120,7 @@ def test_the_paper_profile_stops_at_once_naming_a_missing_root_or_model(checkout
 def test_dvc_repro_runs_the_paper_dag_on_the_users_data_without_writing_it(checkout: Path):
     sh(["splattalk", "profile", "paper-tiny"], checkout)
     out = sh(["dvc", "repro"], checkout)
-    assert "sample-frames: skipped 1 listed scene(s) not in user/scannet/scans" in out, out
+    assert "index-scans: skipped 1 listed scene(s) not in user/scannet/scans" in out, out
     assert "answer: scanqa: 2 of 5 questions left out, their 1 scene(s)" in out, out
     data = checkout / "data"
     assert [p.name for p in (data / "synth").iterdir()] == ["disabled.json"]

@@ -189,7 +189,8 @@ def output_root(root: Path | str) -> Iterator[Path]:
         yield root
     except BaseException:
         if created and not any(root.iterdir()):
-            root.rmdir()
+            with contextlib.suppress(OSError):  # another rank (torchrun) wrote into it since
+                root.rmdir()
         raise
 
 

@@ -275,6 +275,24 @@ def test_every_section_is_checked(
     fails_with(workdir, command, f"other.yaml [{section}]: {expected}", params)
 
 
+@pytest.mark.parametrize("command", ["answer", "train-ae", "train-splat"])
+@pytest.mark.parametrize(
+    ("body", "expected"),
+    [
+        ("timeout_s: 0", "timeout_s must be a number > 0, not 0"),
+        ("timeout_s: .nan", "timeout_s must be a number > 0, not NaN"),
+        ("launcher: torchrun 'x", "launcher must split as a shell command (shlex), not "
+         '"torchrun \'x"'),
+        ("lanucher: torchrun", "unknown parameter(s) lanucher (line 9; did you mean launcher?)"),
+    ],
+)
+def test_distributed_params(workdir: Path, command: str, body: str, expected: str):
+    """Checked by every command that starts a process group, before it runs."""
+    params = "answer: {}\nlora: {}\ntrain_ae: {}\ntrain_splat: {}\nreleased: {}\n"
+    params += f"import_checkpoint: {{}}\n{SCENES}distributed:\n  {body}\n"
+    fails_with(workdir, [command], f"other.yaml [distributed]: {expected}", params)
+
+
 def test_score_options_are_checked_like_the_file(workdir: Path):
     (workdir / "p.jsonl").write_text('{"question_id": "q", "prediction": "a"}\n')
     (workdir / "a.json").write_text("[]")
