@@ -28,7 +28,7 @@ import torch
 import zarr
 
 from pipeline.artifacts.views import Views, write_views
-from pipeline.artifacts.zarr_groups import create_array
+from pipeline.artifacts.zarr_groups import create_array, create_frames
 from pipeline.core.params import load_section
 from pipeline.freesplat.data import Batch, Frames, SceneStore, open_scenes, read_batch, sample_batch
 from pipeline.freesplat.losses import SplatLoss
@@ -130,7 +130,7 @@ def write_pool(root: Path, scenes: int, frames: int, code_dim: int) -> None:
         write_views(root / "views" / f"{name}.zarr", views, {})
         group = zarr.open_group(root / "targets" / f"{name}.zarr", mode="w", zarr_format=3)
         shape = (frames, 27, 27, code_dim)
-        codes = create_array(group, "codes", shape, "float16", (1, *shape[1:]))
+        codes = create_frames(group, "codes", shape, "float16", 50)
         for start in range(0, frames, 50):
             stop = min(start + 50, frames)
             codes[start:stop] = rng.standard_normal((stop - start, *shape[1:]), np.float32)

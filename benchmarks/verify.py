@@ -1,10 +1,11 @@
 """What "done means verified" costs: `is_done`'s content checks against the hashing DVC does.
 
-Builds a token-like zarr store (float16 [F, 729, D] chunks of one frame, Zstd + CRC32C, as
-extract-tokens writes them), a PLY and an answers file, and times, per output kind:
-`presence` (the directory walk that opening an input does), `verify` (`fingerprint.damage`:
-every chunk's CRC32C read back, the PLY's and answers' SHA-256) and `dvc-md5` (the MD5 of
-the same files, what `dvc add`/`dvc commit` computes for an output it has not hashed yet).
+Builds a token-like zarr store (float16 [F, 729, D] chunks of one frame in shard files, Zstd
++ CRC32C, as extract-tokens writes them), a PLY and an answers file, and times, per output
+kind: `presence` (what opening an input checks: each shard's index), `verify`
+(`fingerprint.damage`: every chunk's CRC32C read back, the PLY's and answers' SHA-256) and
+`dvc-md5` (the MD5 of the same files, what `dvc add`/`dvc commit` computes for an output it
+has not hashed yet).
 Prints MB/s and the ratio verify/dvc-md5 measured in the same run, then the time one
 verification of all of ScanNet's tokens would take at that speed (the sizes of issue 28's
 measurements: 12.05 TB at pool 0, 1.0 TB at pool 100).
@@ -25,7 +26,7 @@ import numpy as np
 import zarr
 
 from pipeline.artifacts.gaussians import GaussianTable, write_ply
-from pipeline.artifacts.zarr_groups import create_array
+from pipeline.artifacts.zarr_groups import create_frames
 from pipeline.core import integrity
 from pipeline.core.fingerprint import damage, stamp_store, write_sidecar
 
@@ -34,7 +35,7 @@ PAPER_TOKENS_TB = {"pool 0": 12.05, "pool 100": 1.0}  # measured on a full-size 
 
 def token_store(path: Path, frames: int, dim: int) -> Path:
     group = zarr.open_group(path, mode="w", zarr_format=3)
-    array = create_array(group, "tokens", (frames, 729, dim), "f2", chunks=(1, 729, dim))
+    array = create_frames(group, "tokens", (frames, 729, dim), "f2")
     rng = np.random.default_rng(0)
     for f in range(frames):  # LLM hidden states: normal-ish values, which Zstd barely shrinks
         array[f] = rng.normal(size=(729, dim)).astype("f2")

@@ -136,11 +136,12 @@ def _shard_faults(path: Path, name: str, array: Any, verify: bool) -> Iterator[t
         if index is None:
             yield f"shard {key} index", "crc"
             continue
-        for i in np.flatnonzero(inner):
-            offset, nbytes = (int(v) for v in index[i])
-            if offset == EMPTY and nbytes == EMPTY:
-                yield f"shard {key} inner chunk {i}", "empty"
-            elif data is not None and not _crc_ok(data[offset : offset + nbytes]):
+        written = np.any(index != EMPTY, axis=1)
+        for i in np.flatnonzero(inner & ~written):
+            yield f"shard {key} inner chunk {i}", "empty"
+        for i in np.flatnonzero(inner & written) if data is not None else ():
+            offset, nbytes = index[i].tolist()
+            if not _crc_ok(data[offset : offset + nbytes]):
                 yield f"shard {key} inner chunk {i}", "crc"
 
 
