@@ -4,12 +4,15 @@ profiles (`torchrun --standalone --nproc-per-node N --no-python`), gloo on CPU."
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import yaml
+from cli_harness import digest
 
 BIN = Path(sys.executable).parent  # the venv's splattalk and torchrun
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,3 +42,15 @@ def params_file(path: Path, **sections: dict[str, Any]) -> Path:
         data[section] = {**data[section], **values}
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
+
+
+def alone_and_on_two_ranks(before: Path, run: Callable[[Path, int], str]) -> tuple[Path, str]:
+    """`run(out, ranks)` (a command writing into `out`, returning its log) alone and on two
+    ranks, each into its own copy of the folder `before`; checks that both leave the same
+    bytes, and returns the two-rank output and log."""
+    for ranks in (1, 2):
+        out = before.with_name(f"{before.name}-{ranks}")
+        shutil.copytree(before, out)
+        log = run(out, ranks)
+    assert digest(before.with_name(f"{before.name}-1")) == digest(out)
+    return out, log

@@ -8,8 +8,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from cli_harness import digest
-from torchrun_harness import params_file, splattalk
+from torchrun_harness import alone_and_on_two_ranks, params_file, splattalk
 
 from pipeline.artifacts.qa import read_dataset
 
@@ -35,16 +34,16 @@ def test_two_ranks_answer_what_one_process_answers(tiny_dir, qa_dir, artifacts, 
               "max_new_tokens": 4, "blind": True}  # fmt: skip
     params = params_file(tmp_path / "params.yaml", answer=answer, distributed={"timeout_s": 600})
     art = artifacts
-    outs, logs = {}, {}
-    for ranks in (1, 2):
-        outs[ranks] = tmp_path / f"answers-{ranks}"
-        logs[ranks] = splattalk(["answer", "--params", str(params), "--qa", str(qa), "--selected",
-                   str(art.selected), "--gaussians", str(art.gaussians), "--ae", str(art.ae),
-                   "--tokens", str(art.tokens), "--out", str(outs[ranks]), "--device", "cpu"],
-                  ranks)  # fmt: skip
-    one, two = digest(outs[1]), digest(outs[2])
-    assert one == two and len(one) == 8  # 4 answer files and their stamps, no part left
+
+    def answer_on(out: Path, ranks: int) -> str:
+        return splattalk(["answer", "--params", str(params), "--qa", str(qa), "--selected",
+                          str(art.selected), "--gaussians", str(art.gaussians), "--ae",
+                          str(art.ae), "--tokens", str(art.tokens), "--out", str(out),
+                          "--device", "cpu"], ranks).stderr  # fmt: skip
+
+    (tmp_path / "answers").mkdir()
+    out, log = alone_and_on_two_ranks(tmp_path / "answers", answer_on)
+    assert len(list(out.iterdir())) == 8  # 4 answer files and their stamps, no part left
     assert len({q.scene_id for q in read_dataset("scanqa", qa, "train")}) == 2
     # (8 scanqa + 8 msqa) and (1 + 8) questions, each with and without the visual tokens
-    assert "answer[0/2]: 32 questions" in logs[2].stderr
-    assert "answer[1/2]: 18 questions" in logs[2].stderr
+    assert "answer[0/2]: 32 questions" in log and "answer[1/2]: 18 questions" in log
