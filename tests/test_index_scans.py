@@ -1,5 +1,6 @@
-"""The scan manifest: built from headers, reused while a scan is unchanged, refused once it
-changes; and `index-scans`, which writes it, byte-identical on a rerun."""
+"""The scan manifest: content only (built from headers, or an export's file contents), reused
+while a scan's stats are unchanged, refused once it changes; and `index-scans`, which writes
+it, byte-identical on a rerun and on a copy of the scans."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from pipeline.artifacts.scan_manifest import (
     build_manifest,
     index_scan,
     read_manifest,
+    stats_path,
     write_manifest,
 )
 from pipeline.cli import app
@@ -44,15 +46,16 @@ def test_the_manifest_records_layout_size_frames_and_digest(scenes: Path, tmp_pa
     path = tmp_path / "scans.json"
     write_manifest(path, build_manifest(scenes, folders(scenes)))
     value = json.loads(path.read_text())
-    assert value["version"] == 1 and value["scenes_root"] == str(scenes)
+    assert value["version"] == 2 and value["scenes_root"] == str(scenes)
     export, sens = value["scenes"]["scene0001_00"], value["scenes"]["scene0002_00"]
     assert (export["layout"], export["frames"]) == ("export", 4)
     assert (sens["layout"], sens["frames"]) == ("sens", 5)
     sens_file = scenes / "scene0002_00" / "scene0002_00.sens"
     assert sens["bytes"] == sens_file.stat().st_size
-    assert sens["mtime_ns"] == sens_file.stat().st_mtime_ns
-    assert set(export) == {"layout", "bytes", "mtime_ns", "inode", "frames", "digest"}
-    assert sens["inode"] == sens_file.stat().st_ino
+    assert set(export) == set(sens) == {"layout", "bytes", "frames", "digest"}  # no stats
+    stats = json.loads((tmp_path / ".scans.json.stat").read_text())["stats"]
+    stat = sens_file.stat()
+    assert stats["scene0002_00"] == ["sens", stat.st_size, stat.st_mtime_ns, stat.st_ino]
     manifest = read_manifest(path)
     assert manifest.scene_ids == ["scene0001_00", "scene0002_00"]
     assert manifest.entry("scene0002_00").digest == sens["digest"]
@@ -63,6 +66,7 @@ def test_the_manifest_records_layout_size_frames_and_digest(scenes: Path, tmp_pa
 def test_an_unchanged_entry_is_reused_and_a_changed_one_is_not(scenes: Path):
     sens_dir, export_dir = scenes / "scene0002_00", scenes / "scene0001_00"
     first = build_manifest(scenes, folders(scenes))
+    known = (first.stats["scene0002_00"], first.entries["scene0002_00"])
     # the same size and mtime: reused without reading (even a same-size edit is not seen)
     sens_file = sens_dir / "scene0002_00.sens"
     stat = sens_file.stat()
@@ -70,21 +74,43 @@ def test_an_unchanged_entry_is_reused_and_a_changed_one_is_not(scenes: Path):
     raw[320] ^= 0x01  # a pose byte of frame 0
     sens_file.write_bytes(bytes(raw))
     os.utime(sens_file, ns=(stat.st_atime_ns, stat.st_mtime_ns))
-    assert index_scan(sens_dir, first.entries["scene0002_00"]) is first.entries["scene0002_00"]
-    assert index_scan(sens_dir).digest != first.entries["scene0002_00"].digest
+    assert index_scan(sens_dir, known)[1] is known[1]
+    assert index_scan(sens_dir)[1].digest != known[1].digest
     # another file put in its place with the same size and mtime: indexed again
     replacement = sens_dir / "new.sens"
     replacement.write_bytes(sens_file.read_bytes())
     os.utime(replacement, ns=(stat.st_atime_ns, stat.st_mtime_ns))
     replacement.replace(sens_file)
-    assert index_scan(sens_dir, first.entries["scene0002_00"]) is not first.entries["scene0002_00"]
-    # a touched file: indexed again, another digest
+    assert index_scan(sens_dir, known)[1] is not known[1]
+    # a touched file is read again but, its content unchanged, keeps its digest
     bump(sens_file)
     again = build_manifest(scenes, folders(scenes), first)
-    assert again.entries["scene0002_00"].digest != first.entries["scene0002_00"].digest
     assert again.entries["scene0001_00"] is first.entries["scene0001_00"]
+    assert again.stats["scene0002_00"] != first.stats["scene0002_00"]
     bump(export_dir / "pose" / "2.txt")
-    assert index_scan(export_dir).digest != first.entries["scene0001_00"].digest
+    assert index_scan(export_dir)[1] == first.entries["scene0001_00"]
+    # a changed byte of an export's image changes its digest
+    jpeg = export_dir / "color" / "1.jpg"
+    data = bytearray(jpeg.read_bytes())
+    data[-10] ^= 0xFF
+    jpeg.write_bytes(bytes(data))
+    assert index_scan(export_dir)[1].digest != first.entries["scene0001_00"].digest
+
+
+def test_a_copy_of_the_scans_gives_the_same_manifest_bytes(scenes: Path, tmp_path: Path):
+    """New mtimes and inodes (a copy, a fresh clone's demo) change no byte of the manifest:
+    what DVC tracks is content."""
+    import shutil
+
+    a, b = tmp_path / "a" / "scans.json", tmp_path / "b" / "scans.json"
+    write_manifest(a, build_manifest("scenes", folders(scenes)))
+    copy = tmp_path / "copy"
+    shutil.copytree(scenes, copy)  # new inodes and mtimes
+    for path in copy.rglob("*"):
+        bump(path, 7 * 10**9)
+    write_manifest(b, build_manifest("scenes", folders(copy)))
+    assert a.read_bytes() == b.read_bytes()
+    assert stats_path(a).read_bytes() != stats_path(b).read_bytes()
 
 
 def test_open_refuses_a_scan_changed_after_indexing(scenes: Path, tmp_path: Path):
@@ -108,9 +134,9 @@ def test_open_refuses_a_scan_changed_after_indexing(scenes: Path, tmp_path: Path
 @pytest.mark.parametrize(
     "text, problem",
     [
-        ("[]", "not a scan manifest of version 1"),
+        ("[]", "not a scan manifest of version 2"),
         ("{", "not JSON"),
-        ('{"version": 1, "scenes_root": "x", "scenes": {"a": {"layout": "sens"}}}', "needs"),
+        ('{"version": 2, "scenes_root": "x", "scenes": {"a": {"layout": "sens"}}}', "needs"),
     ],
 )
 def test_a_bad_manifest_is_a_one_line_error(tmp_path: Path, text: str, problem: str):
@@ -136,8 +162,15 @@ def test_index_scans_is_byte_identical_on_a_rerun_and_follows_a_change(
     again = runner.invoke(app, index_args(scenes, out, params))
     assert again.exit_code == 0 and "2 entries unchanged" in again.stderr, again.output
     assert out.read_bytes() == before and out.stat().st_mtime_ns == stamp
-    assert sorted(p.name for p in out.parent.iterdir()) == ["scans.json"]  # no temporaries
-    bump(scenes / "scene0002_00" / "scene0002_00.sens")
+    names = sorted(p.name for p in out.parent.iterdir())
+    assert names == [".scans.json.stat", "scans.json"]  # no temporaries
+    bump(scenes / "scene0002_00" / "scene0002_00.sens")  # touched: read again, same content
+    assert runner.invoke(app, index_args(scenes, out, params)).exit_code == 0
+    assert out.read_bytes() == before
+    sens = scenes / "scene0002_00" / "scene0002_00.sens"
+    raw = bytearray(sens.read_bytes())
+    raw[320] ^= 0x01  # a pose byte of frame 0
+    sens.write_bytes(bytes(raw))
     assert runner.invoke(app, index_args(scenes, out, params)).exit_code == 0
     old, new = json.loads(before)["scenes"], json.loads(out.read_text())["scenes"]
     assert new["scene0001_00"] == old["scene0001_00"]

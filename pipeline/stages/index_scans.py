@@ -1,9 +1,9 @@
 """The `index-scans` stage: the scan manifest (`artifacts.scan_manifest`) of the scenes that
 params `scenes` selects, each a `.sens` file or an export, identified from its headers.
 
-A rerun reads the manifest it wrote before and keeps every entry whose scan has the same
-size and mtime, so it stats the scans and reads only the changed ones; when nothing changed
-the file is left as it is, byte for byte.
+A rerun reads the manifest it wrote before, with its stats sidecar, and keeps every entry
+whose scan has the same size, mtime and inode, so it stats the scans and reads only the
+changed ones; when no content changed the manifest is left as it is, byte for byte.
 """
 
 from __future__ import annotations
