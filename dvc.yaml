@@ -11,6 +11,7 @@ stages:
       - pipeline/artifacts/qa.py
       - pipeline/artifacts/scannet.py
       - pipeline/artifacts/scene_files.py
+      - pipeline/artifacts/splits.py
       - pipeline/artifacts/user_data.py
       - pipeline/core
       - pipeline/synth
@@ -30,6 +31,7 @@ stages:
       - pipeline/stages/make_tiny_vlm.py
       - pipeline/artifacts/scannet.py
       - pipeline/artifacts/scene_files.py
+      - pipeline/artifacts/splits.py
       - pipeline/artifacts/user_data.py
       - pipeline/core
       - pipeline/vlm/checkpoints.py
@@ -61,6 +63,7 @@ stages:
       - pipeline/artifacts/scannet.py
       - pipeline/artifacts/scene_files.py
       - pipeline/artifacts/sens.py
+      - pipeline/artifacts/splits.py
       - pipeline/artifacts/user_data.py
       - pipeline/core
     params:
@@ -130,6 +133,7 @@ stages:
       - pipeline/artifacts/released.py
       - pipeline/artifacts/scannet.py
       - pipeline/artifacts/scene_files.py
+      - pipeline/artifacts/splits.py
       - pipeline/artifacts/tokens.py
       - pipeline/artifacts/user_data.py
       - pipeline/artifacts/zarr_groups.py
@@ -217,6 +221,7 @@ stages:
       - pipeline/artifacts/scannet.py
       - pipeline/artifacts/scene_files.py
       - pipeline/artifacts/scene_lists.py
+      - pipeline/artifacts/splits.py
       - pipeline/artifacts/tables.py
       - pipeline/artifacts/trained_scenes.py
       - pipeline/artifacts/user_data.py

@@ -28,7 +28,7 @@ import torch
 import yaml
 
 from pipeline.artifacts.qa import read_dataset
-from pipeline.artifacts.scannet import read_split
+from pipeline.artifacts.splits import read_split
 from pipeline.artifacts.tokens import create_tokens, open_tokens, read_frames
 from pipeline.autoencoder.model import WEIGHTS as AE_WEIGHTS
 from pipeline.autoencoder.model import load_autoencoder

@@ -272,14 +272,3 @@ def read_depth(scene: SceneIndex, frame_id: int) -> np.ndarray:
     if img.size != scene.depth_size:
         raise InputError(path, f"size {img.size} differs from the scene's {scene.depth_size}")
     return depth_metres(np.asarray(img), EXPORT_DEPTH_SHIFT)
-
-
-def read_split(path: Path) -> list[str]:
-    """Scene ids from a ScanNet split file: one per line; blank lines and `#` comments skipped."""
-    if not path.is_file():
-        raise InputError(path, "split file not found")
-    lines = (line.split("#", 1)[0].strip() for line in read_text(path).splitlines())
-    scenes = [line for line in lines if line]
-    if not scenes:
-        raise InputError(path, "split file lists no scenes")
-    return scenes

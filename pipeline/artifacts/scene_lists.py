@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from pipeline.artifacts.qa import read_scanqa
-from pipeline.artifacts.scannet import read_split
+from pipeline.artifacts.splits import read_split
 from pipeline.core.errors import InputError
 
 

@@ -13,8 +13,8 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from pipeline.artifacts.scannet import read_split
 from pipeline.artifacts.scene_files import scene_path, scene_paths
+from pipeline.artifacts.splits import read_split
 from pipeline.core.errors import InputError
 from pipeline.core.params import param, read_yaml, type_ok
 

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from torch.nn.parallel import DistributedDataParallel
 
-from pipeline.artifacts.scannet import read_split
+from pipeline.artifacts.splits import read_split
 from pipeline.artifacts.tokens import TokenStore, open_token_stores, scene_id, token_source
 from pipeline.artifacts.user_data import keep_present
 from pipeline.autoencoder.batches import TokenLoader, count_tokens

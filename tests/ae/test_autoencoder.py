@@ -12,7 +12,7 @@ import zarr
 
 import pipeline.autoencoder
 import pipeline.autoencoder.batches as token_loader
-from pipeline.artifacts.scannet import read_split
+from pipeline.artifacts.splits import read_split
 from pipeline.artifacts.tokens import create_tokens, open_token_stores
 from pipeline.autoencoder.batches import TokenLoader
 from pipeline.autoencoder.model import (
