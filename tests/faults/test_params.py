@@ -576,7 +576,8 @@ def test_a_profile_with_an_invalid_value_is_not_written(workdir: Path):
             "unknown section(s) or top-level key(s) unused (line {line})",
         ),
         (
-            "encode_targets:\n  batch_frames: 16",
+            "encode_targets:\n  batch_frames: 16  # frames per forward pass\n"
+            "  decode_workers: 2  # threads decoding the scan's frames per process",
             "",
             "section 'encode_targets' is missing (`encode_targets: {}` gives its defaults)",
         ),
