@@ -25,6 +25,7 @@ from PIL import Image
 from scannet_factory import make_scene
 
 from pipeline.artifacts.gaussians import read_parquet
+from pipeline.artifacts.scan_manifest import build_manifest, read_manifest, write_manifest
 from pipeline.artifacts.views import read_views
 from pipeline.autoencoder.model import Autoencoder, AutoencoderConfig, save_autoencoder
 from pipeline.core.errors import InputError
@@ -49,25 +50,37 @@ def chain(tmp_path_factory: pytest.TempPathFactory) -> Path:
     corpus = root / "qa.txt"
     corpus.write_text(CORPUS)
     vlm = tiny_vlm.run(tiny_vlm.TinyVLMParams(), corpus, root / "models" / "tiny")
-    sample_frames.run(SAMPLE, root / "scenes", root / "views")
+    scans = root / "scans.json"
+    write_manifest(scans, build_manifest(root / "scenes", sorted((root / "scenes").iterdir())))
+    sample_frames.run(SAMPLE, read_manifest(scans), root / "views")
     params = ExtractTokensParams(model=str(vlm), batch_size=2)
-    extract_tokens.run(params, root / "views", root / "tokens", device="cpu")
+    extract_tokens.run(params, root / "views", scans, root / "tokens", device="cpu")
     torch.manual_seed(0)
     config = AutoencoderConfig(in_dim=64, encoder_dims=(32, 8), decoder_dims=(32,))
     save_autoencoder(Autoencoder(config).eval(), root / "ae")
-    encode_targets.run(
-        encode_targets.EncodeTargetsParams(), root / "tokens", root / "ae", root / "targets", "cpu"
-    )
+    encode(root, root / "targets")
     (root / "params.yaml").write_text(
-        "sample_frames:\n  count: 3\n"
-        "extract_tokens:\n  batch_size: 2\nencode_targets: {}\n"
+        f"sample_frames:\n  count: 3\nextract_tokens:\n  batch_size: 2\n  model: {vlm}\n"
+        "encode_targets: {}\nscenes: {}\nreleased: {}\ndistributed: {}\n"
+        "train_ae:\n  encoder_dims: [32, 8]\n  decoder_dims: [32]\n  epochs: 1\n"
     )
     return root
 
 
+def encode(root: Path, out: Path) -> list[Path]:
+    """encode-targets on `root`'s views, scans and autoencoder, with the tiny VLM."""
+    model, params = str(root / "models" / "tiny"), encode_targets.EncodeTargetsParams()
+    scans = root / "scans.json"
+    return encode_targets.run(params, root / "views", scans, model, None, "auto", root / "ae",
+                              out, "cpu")  # fmt: skip
+
+
 def copy(chain: Path, tmp_path: Path, *names: str) -> Path:
-    for name in names:
-        shutil.copytree(chain / name, tmp_path / name)
+    """`names` of the chain copied into `tmp_path`, with its params, scans and scenes."""
+    for name in (*names, "scenes"):
+        shutil.copytree(chain / name, tmp_path / name, dirs_exist_ok=name == "scenes")
+    scans = build_manifest(tmp_path / "scenes", sorted((tmp_path / "scenes").iterdir()))
+    write_manifest(tmp_path / "scans.json", scans)
     shutil.copy(chain / "params.yaml", tmp_path / "params.yaml")
     return tmp_path
 
@@ -79,15 +92,24 @@ def flip(path: Path, offset: int) -> None:
 
 
 def extract_args(root: Path) -> list[str]:
-    return ["extract-tokens", "--views", str(root / "views"), "--out", str(root / "tokens2"),
+    return ["extract-tokens", "--views", str(root / "views"), "--scans", str(root / "scans.json"),
+            "--out", str(root / "tokens2"),
             "--model", str(root / "models" / "tiny"), "--params", str(root / "params.yaml"),
             "--device", "cpu"]  # fmt: skip
 
 
-def encode_args(root: Path) -> list[str]:
-    return ["encode-targets", "--tokens", str(root / "tokens"), "--ae", str(root / "ae"),
-            "--out", str(root / "targets2"), "--params", str(root / "params.yaml"),
+def train_ae_args(root: Path) -> list[str]:
+    """train-ae: what reads the token stores."""
+    return ["train-ae", "--tokens", str(root / "tokens"), "--out", str(root / "ae2"),
+            "--live", str(root / "live"), "--params", str(root / "params.yaml"),
             "--device", "cpu"]  # fmt: skip
+
+
+def encode_args(root: Path) -> list[str]:
+    """encode-targets: what reads the autoencoder (and the views and scans)."""
+    return ["encode-targets", "--views", str(root / "views"), "--scans", str(root / "scans.json"),
+            "--ae", str(root / "ae"), "--out", str(root / "targets2"),
+            "--params", str(root / "params.yaml"), "--device", "cpu"]  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------------
@@ -112,18 +134,19 @@ def test_deleted_token_shard_is_named_and_rebuilt(chain: Path, tmp_path: Path):
     root = copy(chain, tmp_path, "views", "tokens", "ae")
     store = root / "tokens" / f"{SCENES[0]}.zarr"
     (store / "tokens" / "c" / "2" / "0" / "0").unlink()  # a shard of one frame
-    assert error_line(encode_args(root)) == (
+    assert error_line(train_ae_args(root)) == (
         f"{store}: damaged token store: array 'tokens' shard c/2/0/0 is missing "
         "(deleted or never written)"
     )
     params = ExtractTokensParams(model=str(chain / "models/tiny"), batch_size=2)
-    written = extract_tokens.run(params, root / "views", root / "tokens", device="cpu")
+    written = extract_tokens.run(params, root / "views", root / "scans.json", root / "tokens",
+                                 device="cpu")  # fmt: skip
     assert written == [store]
     assert digest(root / "tokens") == digest(chain / "tokens")
 
 
 def test_deleted_targets_shard_is_named_and_rebuilt(chain: Path, tmp_path: Path):
-    root = copy(chain, tmp_path, "views", "tokens", "ae", "targets")
+    root = copy(chain, tmp_path, "views", "tokens", "ae", "targets", "models")
     store = root / "targets" / f"{SCENES[1]}.zarr"
     (store / "codes" / "c" / "0" / "0" / "0" / "0").unlink()
     with pytest.raises(InputError) as err:
@@ -132,9 +155,7 @@ def test_deleted_targets_shard_is_named_and_rebuilt(chain: Path, tmp_path: Path)
         f"{store}: damaged targets store: array 'codes' shard c/0/0/0/0 is missing "
         "(deleted or never written)"
     )
-    written = encode_targets.run(
-        encode_targets.EncodeTargetsParams(), root / "tokens", root / "ae", root / "targets", "cpu"
-    )
+    written = encode(root, root / "targets")
     assert written == [store]
     assert digest(root / "targets") == digest(chain / "targets")
 
@@ -156,21 +177,22 @@ def test_flipped_bytes_in_a_views_chunk_fail_their_checksum(chain: Path, tmp_pat
     root = copy(chain, tmp_path, "views", "models")
     store = root / "views" / f"{SCENES[0]}.zarr"
     flip(store / "rgb" / "c" / "0" / "0" / "0" / "0", 40)  # in the shard's first frame
-    line = error_line(extract_args(root))
     where = "array 'rgb' shard c/0/0/0/0 inner chunk 0"
-    assert line == f"{store}: {where} fails its CRC32C checksum (damaged)"
-    with pytest.raises(InputError, match="checksum"):
+    with pytest.raises(InputError) as err:  # what train-splat and export-gaussians read
         read_views(store)
+    assert str(err.value) == f"{store}: {where} fails its CRC32C checksum (damaged)"
+    assert sample_frames.run(SAMPLE, chain / "scenes", root / "views") == [store]  # not done
+    assert digest(root / "views") == digest(chain / "views")
 
 
 def test_flipped_bytes_in_a_token_chunk_fail_their_checksum(chain: Path, tmp_path: Path):
     root = copy(chain, tmp_path, "tokens", "ae")
     store = root / "tokens" / f"{SCENES[1]}.zarr"
     flip(store / "tokens" / "c" / "1" / "0" / "0", 100)  # a shard of one frame
-    line = error_line(encode_args(root))
+    line = error_line(train_ae_args(root))
     where = "array 'tokens' shard c/1/0/0 inner chunk 0"
     assert line == f"{store}: {where} fails its CRC32C checksum (damaged)"
-    assert [p.name for p in (root / "targets2").iterdir()] == [f"{SCENES[0]}.zarr"]  # finished
+    assert not (root / "ae2").exists()
 
 
 # ------------------------------------------------------------------------------------------
@@ -338,7 +360,7 @@ def test_garbled_zarr_json_is_one_line(chain: Path, tmp_path: Path, member: str)
     root = copy(chain, tmp_path, "views", "tokens", "ae", "models")
     meta = root / "tokens" / f"{SCENES[0]}.zarr" / member / "zarr.json"
     meta.write_text("{not json")
-    line = error_line(encode_args(root))
+    line = error_line(train_ae_args(root))
     assert line.startswith(f"{meta}: not valid zarr metadata ("), line
     views_meta = root / "views" / f"{SCENES[1]}.zarr" / "zarr.json"
     views_meta.write_bytes(b"\x00\xff garbage")

@@ -25,9 +25,8 @@ from typer.testing import CliRunner
 
 from pipeline.artifacts.gaussians import GaussianTable, write_parquet, write_table
 from pipeline.artifacts.selected import selection_table
-from pipeline.artifacts.tokens import TOKENS_PER_BLOCK, create_tokens
+from pipeline.artifacts.tokens import TOKENS_PER_BLOCK
 from pipeline.artifacts.views import read_views
-from pipeline.autoencoder.model import Autoencoder, AutoencoderConfig, save_autoencoder
 from pipeline.cli import app
 from pipeline.core.atomic import LOCK_WAIT_ENV, atomic_path, output_lock
 from pipeline.core.errors import InputError
@@ -324,40 +323,6 @@ def test_scene_must_be_a_name_inside_its_root(scenes_root: Path, tmp_path: Path,
     assert not out.exists()
     with pytest.raises(InputError, match="a name, not a path"):
         gaussians_path(tmp_path, scene)  # ask --scene and the answer stage
-
-
-# ------------------------------------------------------------------------------------------
-# Pruning: encode-targets on synthetic token stores and a random autoencoder
-
-
-def test_outputs_of_absent_scenes_are_kept_unless_pruned(tmp_path: Path):
-    tokens, ae, out = tmp_path / "tokens", tmp_path / "ae", tmp_path / "targets"
-    rng = np.random.default_rng(0)
-    for scene in SCENES[:3]:
-        path = tokens / f"{scene}.zarr"
-        array = create_tokens(path, 1, 729, 16, np.arange(1), {"grid": [27, 27]}, "none", 0)
-        array[...] = rng.standard_normal((1, 729, 16)).astype(np.float16)
-    torch.manual_seed(0)
-    config = AutoencoderConfig(in_dim=16, encoder_dims=(8, 4), decoder_dims=(8,))
-    save_autoencoder(Autoencoder(config).eval(), ae)
-    args = ["encode-targets", "--tokens", str(tokens), "--ae", str(ae), "--out", str(out)]
-    args += ["--device", "cpu"]
-    assert CliRunner().invoke(app, args).exit_code == 0
-    finished = tree(out)
-    for scene in SCENES[1:3]:
-        shutil.rmtree(tokens / f"{scene}.zarr")
-
-    kept = CliRunner().invoke(app, args)
-    assert kept.exit_code == 0
-    line = "kept the targets of 2 scene(s) absent from the inputs (--prune removes them)"
-    assert line in kept.stderr.splitlines()
-    assert tree(out) == finished  # nothing deleted, nothing rewritten
-
-    pruned = CliRunner().invoke(app, [*args, "--prune"])
-    assert pruned.exit_code == 0
-    assert "removed the targets of 2 scene(s) absent from the inputs" in pruned.stderr.splitlines()
-    assert sorted(p.name for p in out.iterdir()) == [f"{SCENES[0]}.zarr"]
-    assert tree(out) == {k: v for k, v in finished.items() if k.startswith(SCENES[0])}
 
 
 # ------------------------------------------------------------------------------------------

@@ -78,14 +78,21 @@ def test_codes_of_every_frame_equal_encoding_the_sampled_tokens(
     assert not [p for p in (tmp_path / "targets").iterdir() if p.name.startswith(".")]
 
 
-def test_scenes_whose_views_are_gone_are_pruned(tiny_dir: Path, views_dir: Path, tmp_path: Path):
+def test_scenes_whose_views_are_gone_are_kept_unless_pruned(
+    tiny_dir: Path, views_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+):
     ae = autoencoder(tmp_path / "ae", str(tiny_dir))
     out = tmp_path / "targets"
     encode(tiny_dir, views_dir, ae, out)
+    finished = digest(out)
     shutil.rmtree(views_dir / "scene0001_00.zarr")
+    capsys.readouterr()
     assert encode(tiny_dir, views_dir, ae, out) == []
-    assert len(list(out.iterdir())) == 2  # kept, and counted, without --prune
+    line = "kept the targets of 1 scene(s) absent from the inputs (--prune removes them)"
+    assert line in capsys.readouterr().err
+    assert digest(out) == finished  # nothing deleted, nothing rewritten
     assert encode(tiny_dir, views_dir, ae, out, prune=True) == []
+    assert "removed the targets of 1 scene(s) absent from the inputs" in capsys.readouterr().err
     assert [p.name for p in out.iterdir()] == ["scene0000_00.zarr"]
 
 
