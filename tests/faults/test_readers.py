@@ -414,13 +414,13 @@ def test_an_8_bit_depth_png_is_one_line(tmp_path: Path):
 def test_a_flipped_chunk_names_store_array_and_chunk(tmp_path: Path, scenes: Path):
     sample_frames.run(sample_frames.SampleFramesParams(count=2), scenes, tmp_path)
     store = tmp_path / f"{SCENE}.zarr"
-    chunk = store / "rgb" / "c" / "1" / "0" / "0" / "0"
-    data = bytearray(chunk.read_bytes())
-    data[len(data) // 2] ^= 0xFF
-    chunk.write_bytes(bytes(data))
+    shard = store / "rgb" / "c" / "0" / "0" / "0" / "0"  # every frame's chunk, one file
+    data = bytearray(shard.read_bytes())
+    data[20] ^= 0xFF  # inside the first frame's chunk
+    shard.write_bytes(bytes(data))
     with pytest.raises(InputError) as err:
         read_views(store)
-    problem = "array 'rgb' chunk c/1/0/0/0 fails its CRC32C checksum (damaged)"
+    problem = "array 'rgb' shard c/0/0/0/0 inner chunk 0 fails its CRC32C checksum (damaged)"
     assert str(err.value) == f"{store}: {problem}"
 
 
