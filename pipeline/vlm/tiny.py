@@ -49,7 +49,7 @@ class TinyVLMParams:
 
     enabled: bool = True  # false in a real profile: write only disabled.json, check the models
     seed: int = seed_param()
-    image_size: int = param(384, ge=1)  # SigLIP so400m's input: views' rgb_vlm at this size
+    image_size: int = param(384, ge=1)  # SigLIP so400m's input: frames go to the tower at this size
     patch_size: int = param(14, ge=1)  # 384 / 14 = 27 -> 729 tokens, the real grid
     vision_hidden: int = param(32, ge=1)
     vision_layers: int = param(2, ge=1)
