@@ -1,9 +1,12 @@
-"""Every ```python block of README.md and docs/*.md runs, against tiny outputs built here.
+"""Every ```python block of README.md and docs/*.md runs, against tiny outputs built here;
+every ```bash block parses and names only commands and options that exist, and the ones a
+user runs on the demo run in the slow end-to-end test's clone (tests/test_pipeline_e2e.py).
 
-Each block runs in a fresh namespace with the working directory a temporary folder that
-holds the files the snippets name (`data/gaussians/synth0003_00.parquet`, ...), written by
-the library's own writers. A block whose fence line says `no-run` (with its reason) is
-only compiled, and every name it imports from `pipeline` must exist.
+Each Python block runs in a fresh namespace with the working directory a temporary folder
+that holds the files the snippets name (`data/gaussians/synth0003_00.parquet`, ...),
+written by the library's own writers. A block whose fence line says `no-run` (with its
+reason: a GPU, the real data, an hour) is only compiled or parsed, and every name it
+imports from `pipeline`, every `splattalk` command and option it uses, must exist.
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ import ast
 import dataclasses
 import importlib
 import re
+import shlex
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +30,7 @@ from pipeline.autoencoder.model import Autoencoder, AutoencoderConfig, save_auto
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-FENCE = re.compile(r"^(\s*)```python(.*)$")
+FENCE = re.compile(r"^(\s*)```(python|bash)(.*)$")
 NO_RUN = "no-run"
 SCENE = "synth0003_00"  # a val scene of the demo
 CONFIG = AutoencoderConfig(in_dim=16, encoder_dims=(32, 8), decoder_dims=(16,))
@@ -34,15 +39,17 @@ N = 2 * TOKENS_PER_BLOCK  # Gaussians in the scene
 
 @dataclasses.dataclass(frozen=True)
 class Block:
-    """One fenced python block: where it starts, its fence marker text and its code."""
+    """One fenced python or bash block: where it starts, its fence marker text, its code."""
 
     where: str
     marker: str
     code: str
+    language: str = "python"
 
 
-def python_blocks(text: str, name: str) -> list[Block]:
-    """The ```python blocks of Markdown `text` (from file `name`), indentation removed."""
+def fenced_blocks(text: str, name: str) -> list[Block]:
+    """The ```python and ```bash blocks of Markdown `text` (from file `name`), indentation
+    removed."""
     blocks, lines = [], text.splitlines()
     i = 0
     while i < len(lines):
@@ -55,11 +62,25 @@ def python_blocks(text: str, name: str) -> list[Block]:
         while lines[i].strip() != "```":
             body.append(lines[i][indent:])
             i += 1
-        blocks.append(Block(f"{name}:{start}", match.group(2).strip(), "\n".join(body) + "\n"))
+        code, marker = "\n".join(body) + "\n", match.group(3).strip()
+        blocks.append(Block(f"{name}:{start}", marker, code, match.group(2)))
     return blocks
 
 
-BLOCKS = [b for p in DOCS for b in python_blocks(p.read_text(), str(p.relative_to(ROOT)))]
+def python_blocks(text: str, name: str) -> list[Block]:
+    return [b for b in fenced_blocks(text, name) if b.language == "python"]
+
+
+def shell_blocks(text: str, name: str) -> list[Block]:
+    return [b for b in fenced_blocks(text, name) if b.language == "bash"]
+
+
+def docs_blocks(select) -> list[Block]:
+    return [b for p in DOCS for b in select(p.read_text(), str(p.relative_to(ROOT)))]
+
+
+BLOCKS = docs_blocks(python_blocks)
+SHELL_BLOCKS = docs_blocks(shell_blocks)
 
 
 def write_outputs(root: Path) -> None:
@@ -124,6 +145,44 @@ def test_every_pipeline_import_exists(block: Block):
 def test_every_runnable_block_runs(block: Block, outputs: Path, monkeypatch: pytest.MonkeyPatch):
     monkeypatch.chdir(outputs)
     exec(compile(block.code, block.where, "exec"), {"__name__": "__docs__"})
+
+
+def splattalk_calls(code: str) -> list[list[str]]:
+    """The words of every `splattalk ...` command line of a shell block (continuations
+    joined, comments dropped)."""
+    calls = []
+    for line in code.replace("\\\n", " ").splitlines():
+        words = shlex.split(line, comments=True)
+        while "splattalk" in words:
+            words = words[words.index("splattalk") + 1 :]
+            calls.append(words)
+    return calls
+
+
+def test_the_docs_have_shell_blocks_and_each_runnable_one_is_on_the_demo():
+    assert len(SHELL_BLOCKS) >= 5
+    for block in SHELL_BLOCKS:
+        assert block.marker == "" or block.marker.startswith(f"{NO_RUN} "), block.where
+    assert [b for b in SHELL_BLOCKS if not b.marker], "no shell block runs on the demo"
+
+
+@pytest.mark.parametrize("block", SHELL_BLOCKS, ids=[b.where for b in SHELL_BLOCKS])
+def test_every_shell_block_parses_and_names_real_commands(block: Block):
+    import click
+    import typer
+
+    from pipeline.cli import app
+
+    parsed = subprocess.run(["bash", "-n"], input=block.code, text=True, capture_output=True)
+    assert parsed.returncode == 0, f"{block.where}: {parsed.stderr}"
+    commands = typer.main.get_command(app).commands  # type: ignore[attr-defined]
+    for words in splattalk_calls(block.code):
+        assert words and words[0] in commands, f"{block.where}: splattalk {words[:1]}"
+        command: click.Command = commands[words[0]]
+        options = {o for p in command.params for o in (*p.opts, *p.secondary_opts)}
+        for word in words[1:]:
+            if word.startswith("--"):
+                assert word.split("=")[0] in options, f"{block.where}: {words[0]} {word}"
 
 
 def test_blocks_are_found_with_their_markers_and_indentation():

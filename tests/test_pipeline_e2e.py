@@ -134,6 +134,20 @@ def test_ablate_runs_queued_experiments_and_writes_the_tables(clone: Path):
     assert (clone / "reports" / "ablations.png").stat().st_size > 0
 
 
+@pytest.mark.slow
+def test_the_docs_shell_blocks_run_on_the_demo(clone: Path):
+    """Every ```bash block of README.md and docs/ not marked `no-run` (after the ablate
+    test, so that there are experiments to read)."""
+    from test_docs import SHELL_BLOCKS
+
+    reproduce_once(clone)
+    runnable = [b for b in SHELL_BLOCKS if not b.marker]
+    assert runnable
+    for block in runnable:
+        done = run(["bash", "-e", "-o", "pipefail", "-c", block.code], clone)
+        assert done.returncode == 0, f"{block.where}:\n{done.stdout}\n{done.stderr}"
+
+
 # One bad value per stage's params (the stage DVC runs first for it), and what it says.
 BAD_VALUES = [
     ("synth.n_train_scenes=abc", "n_train_scenes must be an integer"),
