@@ -89,7 +89,7 @@ def test_dvc_repro_runs_the_dag_then_is_up_to_date(clone: Path):
     start = time.perf_counter()
     out = sh(["dvc", "repro"], clone)
     seconds = time.perf_counter() - start
-    assert "up to date" in out, out
+    assert stages_ran(out) == {"index-scans"}, out  # always run: it stats the scans itself
     assert sh(["git", "status", "--porcelain"], clone) == ""
     print(f"cached dvc repro: {seconds:.2f} s")
 
@@ -99,7 +99,7 @@ def test_a_sampler_experiment_reruns_only_selection_and_after(clone: Path):
     reproduce_once(clone)
     out = sh(["dvc", "exp", "run", "-S", "sampler=fps"], clone)
     ran = stages_ran(out)
-    assert ran == {"select-tokens", "finetune", "answer", "evaluate"}, out
+    assert ran == {"index-scans", "select-tokens", "finetune", "answer", "evaluate"}, out
 
 
 @pytest.mark.slow
@@ -107,7 +107,7 @@ def test_lora_enabled_trains_the_adapter_and_answers_with_it(clone: Path):
     reproduce_once(clone)
     out = sh(["dvc", "exp", "run", "-S", "lora.enabled=true"], clone)
     ran = stages_ran(out)
-    assert ran == {"finetune", "answer", "evaluate"}, out
+    assert ran == {"index-scans", "finetune", "answer", "evaluate"}, out
     assert (clone / "data" / "lora" / "adapter_model.safetensors").stat().st_size > 0
     tables = (clone / "reports" / "tables.md").read_text()
     this_run = next(line for line in tables.splitlines() if line.startswith("| **this run**"))
@@ -211,6 +211,6 @@ def test_damaged_outputs_are_rebuilt_by_dvc_repro(clone: Path):
         path.write_bytes(bytes(data))
     answers.write_text("".join(answers.read_text().splitlines(keepends=True)[:10]))
     out = sh(["dvc", "repro"], clone)
-    assert stages_ran(out) == {"encode-targets", "export-gaussians", "answer"}, out
+    assert stages_ran(out) == {"index-scans", "encode-targets", "export-gaussians", "answer"}, out
     assert outputs_digest(clone) == before
     assert (clone / "dvc.lock").read_text() == lock  # it records the rebuilt, undamaged bytes
