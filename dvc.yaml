@@ -53,8 +53,8 @@ stages:
       --out data/scans.json
     # No stage depends on the scenes folder itself (a ScanNet copy is ~1 TB in 1,513 scans):
     # this one runs on every `dvc repro`, reuses the entries of unchanged scans (size, mtime,
-    # inode) in seconds and leaves data/scans.json untouched when nothing changed, so the
-    # stages after it rerun only when a scan's content digest does.
+    # inode) in seconds and leaves data/scans.json untouched when no content changed, so
+    # the stages after it rerun only when a scan's content digest does.
     always_changed: true
     deps:
       - ${splits_root}
@@ -69,8 +69,9 @@ stages:
     params:
       - scenes
     outs:
-      - data/scans.json:
+      - data/scans.json:  # rebuilt on every run: not cached, so DVC leaves the file alone
           persist: true
+          cache: false
 
   sample-frames:
     cmd: splattalk sample-frames --scans data/scans.json --out data/views --prune

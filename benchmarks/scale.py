@@ -225,19 +225,15 @@ def paper_params() -> dict:
 
 
 def prepare(work: Path, args: argparse.Namespace) -> tuple[list[str], float]:
-    """The work folder: the clone, the scans, params.yaml (and `--workers` in dvc.yaml's
-    sample-frames command, which has no param for it); the seconds writing the scans took."""
+    """The work folder: the clone, the scans, params.yaml (with `sample_frames.workers`);
+    the seconds writing the scans took."""
     clone(work)
     start = time.perf_counter()
     ids = write_user_data(work / "user", args.scans, args.frames, args.workers)
     seconds = time.perf_counter() - start
-    (work / "params.yaml").write_text(yaml.safe_dump(paper_params(), sort_keys=False))
-    if args.workers > 1:
-        dvc_yaml = work / "dvc.yaml"
-        cmd = "splattalk sample-frames --scans data/scans.json"
-        text = dvc_yaml.read_text()
-        assert cmd in text, "dvc.yaml's sample-frames command changed"
-        dvc_yaml.write_text(text.replace(cmd, f"{cmd} --workers {args.workers}"))
+    params = paper_params()
+    params["sample_frames"]["workers"] = args.workers
+    (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     sh(["git", "add", "-A"], work)
     sh(["git", "commit", "-q", "-m", "scale benchmark"], work)
     return ids, seconds

@@ -148,7 +148,10 @@ def sample_frames_command(
         "data/views"
     ),
     scene: Annotated[str | None, typer.Option(help="process only this scene")] = None,
-    workers: Annotated[int, typer.Option(help="processes decoding a scene's frames")] = 1,
+    workers: Annotated[
+        int | None,
+        typer.Option(help="processes decoding a scene's frames [default: sample_frames.workers]"),
+    ] = None,
     prune: PruneOption = False,
     params_file: ParamsOption = DEFAULT_PARAMS,
     seed: SeedOption = None,
@@ -164,6 +167,7 @@ def sample_frames_command(
     if scans is not None and scenes_root is not None:
         raise InputError(scans, "give --scans or --scenes-root, not both")
     source = scenes_root or read_manifest(scans or Path("data/scans.json"))
+    workers = workers or params.workers
     sample_frames.run(params, source, out, only_scene=scene, prune=prune, workers=workers)
 
 

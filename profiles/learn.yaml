@@ -42,6 +42,7 @@ sample_frames:
   splat_height: 32  # paper: 32 x 32
   splat_width: 32
   resize: ours  # splat images: one LANCZOS resize, cx shifted by the crop (paper: released)
+  workers: 1  # processes decoding a scene's frames (no output depends on it)
 
 make_tiny_vlm:  # the demo's randomly initialised LLaVA-OneVision (paper: LLaVA-OV-7B)
   enabled: true  # false (real profiles): checks the model directories, writes disabled.json

@@ -21,6 +21,7 @@ sample_frames:
   splat_height: 32
   splat_width: 32
   resize: released  # official: bicubic to 640 x 480, LANCZOS to 43 x 32, crop; cx, cy of the full frame
+  workers: 8  # processes decoding a scene's frames (no output depends on it)
 
 make_tiny_vlm:
   enabled: false  # checks the model directories below, writes only disabled.json

@@ -119,6 +119,7 @@ def param(
     factory: Callable[[], Any] | None = None,
     released: Any = dataclasses.MISSING,
     quiet_default: bool = False,
+    affects_output: bool = True,
     **limits: Any,
 ) -> Any:
     """A dataclass field with `default` (or `factory`) and `Limits(**limits)`, checked on load.
@@ -126,8 +127,13 @@ def param(
     `released`: the value that does what the released SplatTalk code does, which makes the
     field a released-mode switch (docs/released.md tables them all). `quiet_default`: while
     the field holds its default it is left out of `fingerprint_values`, so that adding it
-    kept the stamps of outputs made before it existed."""
-    metadata: dict[str, Any] = {"limits": Limits(**limits), "quiet_default": quiet_default}
+    kept the stamps of outputs made before it existed. `affects_output=False` (a worker
+    count): never in `fingerprint_values`, since no output depends on it."""
+    metadata: dict[str, Any] = {
+        "limits": Limits(**limits),
+        "quiet_default": quiet_default,
+        "affects_output": affects_output,
+    }
     if released is not dataclasses.MISSING:
         metadata["released"] = released
     if factory is not None:
@@ -144,11 +150,12 @@ def seed_param(default: int = 0) -> Any:
 
 
 def fingerprint_values(params: Any) -> dict[str, Any]:
-    """`dataclasses.asdict(params)` for a fingerprint, less its `quiet_default` fields that
-    hold their defaults."""
+    """`dataclasses.asdict(params)` for a fingerprint, less the fields no output depends on
+    and the `quiet_default` fields that hold their defaults."""
     values = dataclasses.asdict(params)
     for f in dataclasses.fields(params):
-        if f.metadata.get("quiet_default") and values[f.name] == f.default:
+        quiet = f.metadata.get("quiet_default") and values[f.name] == f.default
+        if quiet or not f.metadata.get("affects_output", True):
             del values[f.name]
     return values
 

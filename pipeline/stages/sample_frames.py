@@ -58,6 +58,8 @@ class SampleFramesParams:
     splat_width: int = param(32, ge=1)
     # splat images: ours (one LANCZOS resize, cx shifted by the crop) or the official's
     resize: str = param("ours", choices=RESIZES, released="released", quiet_default=True)
+    # processes decoding a scene's frames (the store is the same for any number)
+    workers: int = param(1, ge=1, affects_output=False)
 
     def relations(self) -> list[tuple[bool, str]]:
         return [
