@@ -112,8 +112,8 @@ def main() -> None:
         with tempfile.TemporaryDirectory(prefix="store-open-") as tmp:
             files = pool(Path(tmp), args.frames, args.copies, sharded, args.code_dim)
             seconds = open_seconds(Path(tmp), args.repeats)
-        results[label] = seconds / frames * 1e3
-        print(f"| {label} | {files} | {seconds:.2f} | {results[label]:.4f} |", flush=True)
+            results[label] = seconds / frames * 1e3  # printed before the (slow) clean-up
+            print(f"| {label} | {files} | {seconds:.2f} | {results[label]:.4f} |", flush=True)
     ratio = results["per-frame chunks"] / results["shards"]
     print(f"\nshards open {ratio:.0f}x faster per frame")
 
