@@ -84,7 +84,7 @@ def test_ours_is_one_lanczos_resize_with_cx_shifted(scene: Path, tmp_path: Path)
 
 def test_only_the_released_value_enters_the_fingerprint():
     ours = SampleFramesParams()
-    assert fingerprint_values(ours) == {
-        k: v for k, v in dataclasses.asdict(ours).items() if k != "resize"
+    assert fingerprint_values(ours) == {  # workers: no output depends on it
+        k: v for k, v in dataclasses.asdict(ours).items() if k not in ("resize", "workers")
     }
     assert fingerprint_values(SampleFramesParams(resize="released"))["resize"] == "released"
