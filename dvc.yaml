@@ -4,7 +4,8 @@
 # should be itself: whole folders and files are replaced atomically, per-scene folders drop
 # the scenes no longer in their inputs (`--prune`).
 stages:
-  synth:  # the demo's scenes, questions and splits; a real profile: disabled.json, roots checked
+  synth:  # the demo's scenes, questions and splits; real profiles: disabled.json, the roots and
+    # model directories checked, so a missing one stops the run before any work
     cmd: splattalk synth --out data/synth
     deps:
       - pipeline/stages/synth.py
@@ -20,31 +21,11 @@ stages:
       - scenes_root
       - qa_root
       - splits_root
-    outs:
-      - data/synth:
-          persist: true
-
-  make-tiny-vlm:  # a random tiny VLM (the demo answers with models/tiny-llava-ov-2d); real: disabled.json
-    cmd: splattalk make-tiny-vlm --corpus ${qa_root} --out data/models/tiny-llava-ov
-    deps:
-      - ${qa_root}
-      - pipeline/stages/make_tiny_vlm.py
-      - pipeline/artifacts/scannet.py
-      - pipeline/artifacts/scene_files.py
-      - pipeline/artifacts/splits.py
-      - pipeline/artifacts/user_data.py
-      - pipeline/core
-      - pipeline/vlm/checkpoints.py
-      - pipeline/vlm/configs.py
-      - pipeline/vlm/model.py
-      - pipeline/vlm/tiny.py
-    params:
-      - make_tiny_vlm
       - extract_tokens.model
       - answer.model
       - score.judge
     outs:
-      - data/models/tiny-llava-ov:
+      - data/synth:
           persist: true
 
   index-scans:  # which scans the run reads and a content digest of each (data/scans.json)

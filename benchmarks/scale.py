@@ -54,7 +54,7 @@ from pipeline.artifacts.zarr_groups import create_array  # noqa: E402
 from pipeline.freesplat.data import open_scenes  # noqa: E402
 
 MODEL = "models/tiny-llava-ov-2d"
-STAGES = ("synth", "make-tiny-vlm", "index-scans", "sample-frames", "extract-tokens",
+STAGES = ("synth", "index-scans", "sample-frames", "extract-tokens",
           "train-ae", "encode-targets", "train-splat", "export-gaussians")  # fmt: skip
 OUTPUTS = {  # stage -> what it writes under data/
     "index-scans": "scans.json",

@@ -187,7 +187,7 @@ def make_tiny_vlm_command(
     from pipeline.stages import make_tiny_vlm
 
     params = load_section(make_tiny_vlm.TinyVLMParams, "make_tiny_vlm", params_file, {"seed": seed})
-    make_tiny_vlm.run(params, corpus, out, params_file)
+    make_tiny_vlm.run(params, corpus, out)
 
 
 @stage_command("pretrain-tiny-vlm")

@@ -44,8 +44,7 @@ sample_frames:
   resize: ours  # splat images: one LANCZOS resize, cx shifted by the crop (paper: released)
   workers: 1  # processes decoding a scene's frames (no output depends on it)
 
-make_tiny_vlm:  # the demo's randomly initialised LLaVA-OneVision (paper: LLaVA-OV-7B)
-  enabled: true  # false (real profiles): checks the model directories, writes disabled.json
+make_tiny_vlm:  # demo tooling, not in the DAG: splattalk make-tiny-vlm builds a random tiny VLM
   seed: 0
   image_size: 384  # SigLIP so400m input; 384 // 14 = 27 -> the real 27x27 = 729-token grid
   patch_size: 14

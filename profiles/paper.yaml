@@ -24,8 +24,21 @@ sample_frames:
   resize: released  # official: bicubic to 640 x 480, LANCZOS to 43 x 32, crop; cx, cy of the full frame
   workers: 8  # processes decoding a scene's frames (no output depends on it)
 
-make_tiny_vlm:
-  enabled: false  # checks the model directories below, writes only disabled.json
+make_tiny_vlm:  # demo tooling, not in the DAG: splattalk make-tiny-vlm builds a random tiny VLM
+  seed: 0
+  image_size: 384  # SigLIP so400m input; 384 // 14 = 27 -> the real 27x27 = 729-token grid
+  patch_size: 14
+  vision_hidden: 32  # paper (SigLIP so400m): 1152
+  vision_layers: 2  # paper: 26 (llava-hf drops SigLIP's last layer)
+  vision_heads: 2
+  vision_intermediate: 64
+  text_hidden: 64  # = D of the token store; paper (Qwen2-7B): 3584
+  text_layers: 2
+  text_heads: 4
+  text_kv_heads: 2
+  text_intermediate: 128
+  vocab_size: 600  # BPE target on the QA corpus
+  max_positions: 32768  # 44 x 729 = 32,076 visual tokens + the question
 
 pretrain_tiny_vlm:  # demo tooling, not in the DAG; splattalk pretrain-tiny-vlm: 2D captions + questions of its own rooms
   seed: 1000  # its rooms' stream (ids pre0000_00 ...), disjoint from synth's scenes

@@ -151,7 +151,6 @@ def test_the_docs_shell_blocks_run_on_the_demo(clone: Path):
 # One bad value per stage's params (the stage DVC runs first for it), and what it says.
 BAD_VALUES = [
     ("synth.n_train_scenes=abc", "n_train_scenes must be an integer"),
-    ("make_tiny_vlm.seed=-1", "seed must be an integer >= 0"),
     ("sample_frames.count=abc", "count must be an integer"),
     ("extract_tokens.batch_size=0", "batch_size must be an integer >= 1"),
     ("train_ae.lr=abc", "lr must be a number"),

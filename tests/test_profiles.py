@@ -29,10 +29,10 @@ def test_every_profile_is_a_complete_valid_params_file(name: str):
     loaded = load_sections(PROFILES / f"{name}.yaml")
     roots = loaded["DataRoots"]
     if name in ("demo", "learn"):  # synthetic rooms
-        assert loaded["synth"].enabled and loaded["make_tiny_vlm"].enabled
+        assert loaded["synth"].enabled
         assert roots.scenes_root.startswith("data/synth/")
     else:  # a real profile: the user's folders, the demo stages off, the paper's sizes
-        assert not loaded["synth"].enabled and not loaded["make_tiny_vlm"].enabled
+        assert not loaded["synth"].enabled
         assert not roots.scenes_root.startswith("data/synth")
         assert loaded["sample_frames"].count == 100
         assert (loaded["sample_frames"].splat_height, loaded["sample_frames"].splat_width) == (
@@ -230,15 +230,14 @@ def test_disabled_synth_with_the_roots_there_writes_only_the_marker(tmp_path: Pa
 
 
 @pytest.mark.parametrize("key", MODEL_KEYS)
-def test_disabled_make_tiny_vlm_names_a_missing_model_dir(tmp_path: Path, key: str):
+def test_disabled_synth_names_a_missing_model_dir(tmp_path: Path, key: str):
     section, name = key.split(".")
     params = _paper_params(tmp_path, **{f"{section}__{name}": "data/models/absent"})
-    out = tmp_path / "tiny"
-    args = ["make-tiny-vlm", "--params", str(params), "--corpus", str(tmp_path), "--out", str(out)]
-    result = runner.invoke(app, args)
+    out = tmp_path / "synth"
+    result = runner.invoke(app, ["synth", "--params", str(params), "--out", str(out)])
     assert result.exit_code == 2
     assert result.output == (
-        f"splattalk make-tiny-vlm: error: {params}: {key}: no model directory "
+        f"splattalk synth: error: {params}: {key}: no model directory "
         "data/models/absent (a local copy with config.json)\n"
     )
     assert not out.exists()

@@ -109,9 +109,9 @@ def test_the_paper_profile_stops_at_once_naming_a_missing_root_or_model(checkout
     finally:
         for folder in made:
             shutil.rmtree(folder)
-    line = ("splattalk make-tiny-vlm: error: params.yaml: extract_tokens.model: no model "
+    line = ("splattalk synth: error: params.yaml: extract_tokens.model: no model "
             "directory data/models/llava-onevision-qwen2-7b-ov-hf")  # fmt: skip
-    assert line in out and stages_ran(out) == {"synth", "make-tiny-vlm"}, out
+    assert line in out and stages_ran(out) == {"synth"}, out
     assert "is now" in sh(["splattalk", "profile", "demo"], checkout)
     assert sh(["git", "status", "--porcelain", "--", "params.yaml"], checkout) == ""
 
@@ -124,7 +124,6 @@ def test_dvc_repro_runs_the_paper_dag_on_the_users_data_without_writing_it(check
     assert "answer: scanqa: 2 of 5 questions left out, their 1 scene(s)" in out, out
     data = checkout / "data"
     assert [p.name for p in (data / "synth").iterdir()] == ["disabled.json"]
-    assert [p.name for p in (data / "models" / "tiny-llava-ov").iterdir()] == ["disabled.json"]
     assert sorted(p.stem for p in (data / "views").glob("*.zarr")) == sorted(SCENES.values())
     for dataset, asked in (("scanqa", 5), ("sqa3d", 5), ("msqa", 2)):
         lines = (data / "answers" / f"{dataset}.jsonl").read_text().splitlines()

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-STAGES = ("synth", "make-tiny-vlm", "index-scans", "sample-frames", "extract-tokens",
+STAGES = ("synth", "index-scans", "sample-frames", "extract-tokens",
           "train-ae", "encode-targets", "train-splat", "export-gaussians")  # fmt: skip
 
 

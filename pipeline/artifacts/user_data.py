@@ -1,11 +1,12 @@
 """What a real run reads from the user, named by the params that point at it.
 
 The top-level `scenes_root`, `qa_root` and `splits_root` of params.yaml are the folders of
-the user's ScanNet scene exports, benchmark files and ScanNet split files; `extract_tokens.
-model`, `answer.model` and `score.judge` are local model directories. The demo points them at
-the outputs of `synth` and `make-tiny-vlm`; a real profile at the user's own folders, which
-no stage ever writes. The two demo stages, when disabled, check here that the user's
-folders are there, so a missing one stops `dvc repro` at once with a line naming its param.
+the user's ScanNet scans, benchmark files and ScanNet split files; `extract_tokens.model`,
+`answer.model` and `score.judge` are local model directories. The demo points the roots at
+the outputs of `synth` and the models at the shipped `models/tiny-llava-ov-2d`; a real
+profile at the user's own folders, which no stage ever writes. `synth`, when disabled,
+checks here that the user's folders are there, so a missing one stops `dvc repro` at once
+with a line naming its param.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The marker a disabled stage writes as its whole output: `<out>/disabled.json`.
 
 DVC has no conditional stages, so a stage that a profile turns off (`finetune` without LoRA,
-`synth` and `make-tiny-vlm` in a real profile) stays in the DAG and writes only this file.
+`synth` in a real profile) stays in the DAG and writes only this file.
 """
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
-"""The `make-tiny-vlm` stage: the demo's randomly initialised LLaVA-OneVision, saved offline.
+"""`splattalk make-tiny-vlm`: a randomly initialised LLaVA-OneVision, saved offline.
 
 The model and tokenizer are built by `pipeline.vlm.tiny` from the QA text of `--corpus`
-and saved with `save_pretrained`; same seed and corpus give byte-identical files. In a real
-profile (`enabled: false`) it checks that the model directories the params name are there
-(a missing one names its param) and writes only `disabled.json`.
+and saved with `save_pretrained`; same seed and corpus give byte-identical files. Not a DAG
+stage (the demo answers with the trained `models/tiny-llava-ov-2d`): the tests and
+benchmarks build their models with it, and it is where `pretrain-tiny-vlm` starts from.
 """
 
 from __future__ import annotations
@@ -12,13 +12,10 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from pipeline.artifacts.user_data import check_model_dirs
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
-from pipeline.core.marker import write_disabled
-from pipeline.core.ownership import DISABLED, either
-from pipeline.core.params import DEFAULT_PARAMS, check
-from pipeline.core.progress import StageTimer, console
+from pipeline.core.params import check
+from pipeline.core.progress import StageTimer
 from pipeline.core.text import parse_json, read_text
 from pipeline.vlm.checkpoints import MODEL_FOLDER, save
 from pipeline.vlm.tiny import TinyVLMParams, build
@@ -80,23 +77,14 @@ def _strings(obj: Any, take: bool) -> Iterator[str]:
             yield from _strings(obj[key], take or str(key).lower() in TEXT_KEYS)
 
 
-def run(
-    params: TinyVLMParams, corpus: Path, out: Path, params_file: Path = DEFAULT_PARAMS
-) -> Path:
-    """Train the tokenizer on `corpus`, build the model, save both to `out` atomically; with
-    `enabled: false`, check the model directories of `params_file` and write the marker."""
+def run(params: TinyVLMParams, corpus: Path, out: Path) -> Path:
+    """Train the tokenizer on `corpus`, build the model, save both to `out` atomically."""
     check(params, "make_tiny_vlm params")
-    either(MODEL_FOLDER, DISABLED).check(Path(out))  # before building: a path not ours fails
-    if not params.enabled:
-        models = check_model_dirs(params_file)
-        write_disabled(out, MODEL_FOLDER)
-        console.print(f"make-tiny-vlm: make_tiny_vlm.enabled is false, the run uses "
-                      f"{', '.join(sorted(set(models)))}", highlight=False)
-        return Path(out)
+    MODEL_FOLDER.check(Path(out))  # before building: a path not ours fails
     timer = StageTimer("make-tiny-vlm", "parameters")
     texts = corpus_texts(Path(corpus))
     model, processor = build(params, texts)
-    with atomic_path(out, either(MODEL_FOLDER, DISABLED)) as tmp:
+    with atomic_path(out, MODEL_FOLDER) as tmp:
         save(model, processor, tmp)
     n_params = sum(p.numel() for p in model.parameters())
     timer.summary(

@@ -2,8 +2,10 @@
 
 The DAG's `synth` writes one folder, `data/synth/` (`scenes/`, `qa/`, `splits/`), which the
 demo profile's `scenes_root`, `qa_root` and `splits_root` point into. In a real profile
-(`enabled: false`) it checks that the user's roots are folders and writes only
-`disabled.json`. The QA files carry the names the benchmarks ship (`artifacts.qa`).
+(`enabled: false`) it checks that the user's roots are folders and that the model
+directories the params name (`extract_tokens.model`, `answer.model`, `score.judge`) are
+there, and writes only `disabled.json`: a missing one stops `dvc repro` before any work.
+The QA files carry the names the benchmarks ship (`artifacts.qa`).
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.artifacts.qa import dataset_paths
-from pipeline.artifacts.user_data import DataRoots, check_roots
+from pipeline.artifacts.user_data import DataRoots, check_model_dirs, check_roots
 from pipeline.core.atomic import atomic_path
 from pipeline.core.marker import write_disabled
 from pipeline.core.ownership import DISABLED, FRESH, either, folder_of
@@ -127,14 +129,16 @@ def run(params: SynthParams, scenes_out: Path, qa_out: Path, splits_out: Path) -
 
 def run_stage(params: SynthParams, roots: DataRoots, out: Path, params_file: Path) -> Path:
     """The DAG's stage: `out/{scenes,qa,splits}` as one atomic folder; or, with `enabled:
-    false`, the user's `roots` checked (a missing one names its param in `params_file`)
-    and only `out/disabled.json` written."""
+    false`, the user's `roots` and model directories checked (a missing one names its param
+    in `params_file`) and only `out/disabled.json` written."""
     check(params, "synth params")
     if not params.enabled:
         check_roots(roots, params_file)
+        models = sorted(set(check_model_dirs(params_file)))
         write_disabled(out, SYNTH_FOLDER)
         console.print("synth: synth.enabled is false, the run reads "
-                      f"{roots.scenes_root}, {roots.qa_root}, {roots.splits_root}", highlight=False)
+                      f"{roots.scenes_root}, {roots.qa_root}, {roots.splits_root} and "
+                      f"{', '.join(models)}", highlight=False)  # fmt: skip
         return Path(out)
     with atomic_path(out, either(SYNTH_FOLDER, DISABLED)) as tmp:
         tmp.mkdir()

@@ -47,7 +47,6 @@ CHAT_TEMPLATE = (
 class TinyVLMParams:
     """The tiny model's widths (the `make_tiny_vlm` section of params.yaml)."""
 
-    enabled: bool = True  # false in a real profile: write only disabled.json, check the models
     seed: int = seed_param()
     image_size: int = param(384, ge=1)  # SigLIP so400m's input: frames go to the tower at this size
     patch_size: int = param(14, ge=1)  # 384 / 14 = 27 -> 729 tokens, the real grid
