@@ -54,6 +54,7 @@ def params_for(args: argparse.Namespace) -> dict:
               "scene_list": "user/qa/ScanQA_v1.0_train.json"}  # synth's training questions
 
     splat["model"]["pretrained"] = False
+    params["distributed"]["launcher"] = ""  # one GPU (or the CPU with --small)
     if args.small:  # the demo's widths and sizes: the same code path on a CPU
         demo = yaml.safe_load((profiles / "demo.yaml").read_text())
         for section in ("train_ae", "sample_frames", "select_tokens", "export_gaussians"):

@@ -62,6 +62,13 @@ def stages_ran(dvc_output: str) -> set[str]:
     }
 
 
+def assert_up_to_date(repo: Path) -> None:
+    """`dvc status` names only index-scans (run every time: it stats the scans itself) and
+    `dvc repro` runs only it."""
+    assert sh(["dvc", "status"], repo).split() == ["index-scans:", "always", "changed"]
+    assert stages_ran(sh(["dvc", "repro"], repo)) == {"index-scans"}
+
+
 @pytest.mark.slow
 def test_dvc_repro_runs_the_dag_then_is_up_to_date(clone: Path):
     sh(["dvc", "repro"], clone)
@@ -87,9 +94,8 @@ def test_dvc_repro_runs_the_dag_then_is_up_to_date(clone: Path):
     assert "## Table 1: ScanQA and SQA3D" in tables and "## Table 2: MSR3D" in tables
     assert "**this run**: entropy, 2 blocks, zero-shot" in tables and "smoke test" in tables
     start = time.perf_counter()
-    out = sh(["dvc", "repro"], clone)
+    assert_up_to_date(clone)
     seconds = time.perf_counter() - start
-    assert stages_ran(out) == {"index-scans"}, out  # always run: it stats the scans itself
     assert sh(["git", "status", "--porcelain"], clone) == ""
     print(f"cached dvc repro: {seconds:.2f} s")
 

@@ -18,7 +18,13 @@ from pathlib import Path
 
 import pytest
 import yaml
-from test_pipeline_e2e import clone, run, sh, stages_ran  # noqa: F401 (clone is a fixture)
+from test_pipeline_e2e import (  # noqa: F401 (clone is a fixture)
+    assert_up_to_date,
+    clone,
+    run,
+    sh,
+    stages_ran,
+)
 
 from pipeline.stages import make_tiny_vlm, synth
 
@@ -54,6 +60,7 @@ def tiny_paper(profiles: Path) -> dict:
     profile["extract_tokens"] |= {"model": MODEL, "batch_size": 16, "dtype": "auto"}  # fp16: GPU
     profile["answer"] |= {"model": MODEL, "max_new_tokens": 4, "dtype": "auto"}  # 1,024: slow
     profile["score"] |= {"judge": MODEL, "judge_max_new_tokens": 4}
+    profile["distributed"]["launcher"] = ""  # one process on this CPU, not 8 GPUs
     return profile
 
 
@@ -137,6 +144,6 @@ def test_dvc_repro_runs_the_paper_dag_on_the_users_data_without_writing_it(check
     assert trained["train_scenes"] == 1
     assert "Table 1" in (checkout / "reports" / "tables.md").read_text()
     assert sh(["git", "status", "--porcelain", "--", "user"], checkout) == ""
-    assert "up to date" in sh(["dvc", "repro"], checkout)
+    assert_up_to_date(checkout)
     assert "is now" in sh(["splattalk", "profile", "demo"], checkout)
     assert sh(["git", "status", "--porcelain", "--", "params.yaml", "user"], checkout) == ""

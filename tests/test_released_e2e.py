@@ -17,7 +17,12 @@ import torch
 import yaml
 from released_weights import autoencoder_keys, lightning_checkpoint, rule_state, small_encoder_keys
 from safetensors.torch import load_file
-from test_pipeline_e2e import clone, sh, stages_ran  # noqa: F401 (clone is a fixture)
+from test_pipeline_e2e import (  # noqa: F401 (clone is a fixture)
+    assert_up_to_date,
+    clone,
+    sh,
+    stages_ran,
+)
 
 from pipeline.artifacts.gaussians import read_metadata, read_parquet
 from pipeline.artifacts.views import read_views
@@ -100,5 +105,4 @@ def test_dvc_repro_on_the_released_checkpoints_then_status_is_clean(clone: Path)
     for dataset in ("scanqa", "sqa3d", "msqa"):
         assert (clone / "data" / "answers" / f"{dataset}.jsonl").stat().st_size > 0, dataset
         assert (clone / "reports" / "metrics" / f"{dataset}.json").is_file(), dataset
-    assert "up to date" in sh(["dvc", "status"], clone)
-    assert "up to date" in sh(["dvc", "repro"], clone)
+    assert_up_to_date(clone)

@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 import torch
 
+from pipeline.artifacts.scan_manifest import build_manifest, read_manifest, write_manifest
 from pipeline.artifacts.tokens import frame_grid, open_tokens, read_frames
 from pipeline.artifacts.views import Views, read_views
 from pipeline.core.params import load_section
@@ -49,9 +50,11 @@ def rooms(tmp_path_factory) -> list[tuple[Views, torch.Tensor]]:
     synth.run(params, root / "scenes", root / "qa", root / "splits")
     sampling = dataclasses.replace(
         load_section(sample_frames.SampleFramesParams, "sample_frames", PROFILE), count=8)
-    sample_frames.run(sampling, root / "scenes", root / "views")
-    extraction = ExtractTokensParams(model=str(MODEL), batch_size=8)
-    extract_tokens.run(extraction, root / "views", root / "tokens", device="cpu")
+    scans = root / "scans.json"
+    write_manifest(scans, build_manifest(root / "scenes", sorted((root / "scenes").iterdir())))
+    sample_frames.run(sampling, read_manifest(scans), root / "views")
+    extraction = ExtractTokensParams(model=str(MODEL), batch_size=8, frames=0)
+    extract_tokens.run(extraction, root / "views", scans, root / "tokens", device="cpu")
     out = []
     for path in sorted((root / "views").glob("*.zarr")):
         store = open_tokens(root / "tokens" / path.name)
