@@ -34,7 +34,7 @@ from pipeline.artifacts.sens import index_sens
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
 from pipeline.core.fingerprint import fingerprint
-from pipeline.core.ownership import json_with
+from pipeline.core.ownership import OutputKind, json_with
 
 MANIFEST_VERSION = 2
 STATS_VERSION = 1
@@ -193,7 +193,7 @@ def build_manifest(
     return ScanManifest(str(scenes_root), entries, stats)
 
 
-def _write_if_changed(path: Path, text: str, kind) -> None:
+def _write_if_changed(path: Path, text: str, kind: OutputKind) -> None:
     """Write `text` to `path` atomically, unless it already holds exactly that."""
     if path.is_file() and kind.recognises(path) and path.read_text() == text:
         return

@@ -17,8 +17,10 @@ takes every W-th scene.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterable
 from pathlib import Path
 
+import numpy as np
 import torch
 import zarr
 
@@ -70,7 +72,12 @@ def check_sources(vlm: VLM, model: Autoencoder, model_name: str, where: Path) ->
 
 @torch.no_grad()
 def encode_scene(
-    vlm: VLM, model: Autoencoder, batches, n_frames: int, path: Path, frame_ids
+    vlm: VLM,
+    model: Autoencoder,
+    batches: Iterable[tuple[int, np.ndarray]],
+    n_frames: int,
+    path: Path,
+    frame_ids: np.ndarray,
 ) -> None:
     """Write the codes of `n_frames` frames, given as (start, uint8 pixels) `batches`, as a
     targets group at `path`."""

@@ -232,8 +232,8 @@ def sample_scene(
 
 
 def scene_fingerprint(scene: SceneIndex, entry: ScanEntry, params: SampleFramesParams) -> str:
-    """Identity of a store: its scan's manifest digest (headers, poses, sizes and mtimes),
-    the params and the frames they choose; no image is read for it."""
+    """Identity of a store: its scan's manifest digest (of content: a `.sens`'s headers, an
+    export's files), the params and the frames they choose; no image is read for it."""
     picks = scene.frame_ids[choose_pool(len(scene.frame_ids), params, scene.scene_id)[0]]
     return fingerprint(
         STORE_VERSION, fingerprint_values(params), scene.scene_id, entry.digest, picks
