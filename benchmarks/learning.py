@@ -188,18 +188,20 @@ def main() -> None:
         stage("synth", "--params", b, "--out", str(w / "synth"))
         for name in ("scenes", "qa", "splits"):  # the layout the stages below read
             (w / name).symlink_to((w / "synth" / name).resolve())
-    stage("sample-frames", "--params", b, "--scenes-root", str(w / "scenes"), "--out",
-          str(w / "views"))
-    stage("extract-tokens", "--params", b, "--views", str(w / "views"), "--out",
-          str(w / "tokens"), "--model", str(vlm))
+    scans = str(w / "scans.json")
+    stage("index-scans", "--params", b, "--scenes-root", str(w / "scenes"), "--splits-root",
+          str(w / "splits"), "--out", scans)
+    stage("sample-frames", "--params", b, "--scans", scans, "--out", str(w / "views"))
+    stage("extract-tokens", "--params", b, "--views", str(w / "views"), "--scans", scans,
+          "--out", str(w / "tokens"), "--model", str(vlm))
     train_ids = read_split(w / "splits" / "scannetv2_train.txt")
     val_ids = read_split(w / "splits" / "scannetv2_val.txt")
     if not (w / "ae" / "config.json").is_file():
         stage("train-ae", "--params", b, "--tokens", str(w / "tokens"), "--split",
               str(w / "splits" / "scannetv2_train.txt"), "--out", str(w / "ae"), "--live",
               str(w / "reports" / "train_ae"))
-    stage("encode-targets", "--params", b, "--tokens", str(w / "tokens"), "--ae", str(w / "ae"),
-          "--out", str(w / "targets"))
+    stage("encode-targets", "--params", b, "--views", str(w / "views"), "--scans", scans,
+          "--ae", str(w / "ae"), "--out", str(w / "targets"))
     train_views = w / "views_train"  # train-splat trains on every store here: train scenes
     train_views.mkdir(parents=True, exist_ok=True)
     for s in train_ids:
