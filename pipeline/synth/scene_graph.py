@@ -52,6 +52,13 @@ class Scene:
     room: tuple[float, float, float]
     objects: tuple[SceneObject, ...]
 
+    @classmethod
+    def from_json(cls, doc: dict) -> Scene:
+        """The scene `to_json` wrote (`synth`'s `scene_graph.json`)."""
+        objects = tuple(SceneObject(**{**o, "rgb": tuple(o["rgb"]), "center": tuple(o["center"]),
+                                       "size": tuple(o["size"])}) for o in doc["objects"])
+        return cls(doc["scene_id"], tuple(doc["room"]["size"]), objects)
+
     def to_json(self) -> dict:
         return {
             "scene_id": self.scene_id,
