@@ -1,5 +1,5 @@
 # The learning profile (benchmarks/learning.py, docs/learning.md): the demo with 24 training
-# and 24 held-out rooms, 40 questions per room, 4 blocks, the pretrained tiny VLM
+# and 40 held-out rooms of 2-4 objects, 40 questions per room, 4 blocks, the pretrained tiny VLM
 # (`splattalk pretrain-tiny-vlm --params profiles/learn.yaml --out models/tiny-llava-ov-2d`).
 
 # What the run reads: the demo's synth writes these; a real profile names the user's folders.
@@ -15,7 +15,7 @@ synth:  # procedural rooms for the demo and CI, written to data/synth/{scenes,qa
   enabled: true  # false (real profiles): checks the three roots, writes only disabled.json
   seed: 0
   n_train_scenes: 24  # learn profile
-  n_val_scenes: 24  # learn profile
+  n_val_scenes: 40  # learn profile
   frames_per_scene: 40
   color_width: 320  # colour and depth at different resolutions, as in ScanNet
   color_height: 240
@@ -26,8 +26,8 @@ synth:  # procedural rooms for the demo and CI, written to data/synth/{scenes,qa
   room_size_max: 7.0
   room_height_min: 2.6
   room_height_max: 3.0
-  objects_min: 4
-  objects_max: 10
+  objects_min: 2  # learn profile: 2-4 objects a room, where the tiny VLM reads colour from
+  objects_max: 4  # four frames (docs/learning.md, "A world the 2D baseline can read")
   stack_probability: 0.6  # chance a small object is put on a free table/desk/cabinet
   camera_height_min: 1.5  # at least 1.5: the tallest stack is 1.45 m
   camera_height_max: 1.9
@@ -65,6 +65,8 @@ pretrain_tiny_vlm:  # splattalk pretrain-tiny-vlm: 2D captions + questions of it
   n_scenes: 120
   heldout_scenes: 24
   frames_per_scene: 8
+  objects_min: 4  # its rooms keep the clutter the shipped model was trained on
+  objects_max: 10
   tower_steps: 500  # stage 0: the tower learns each patch's kind and colour (pipeline/vlm/tower.py)
   tower_batch: 16
   tower_lr: 3.0e-3

@@ -2,14 +2,15 @@
 rooms of its own split (not the pipeline's scenes), as LLaVA-OV is trained on images.
 
 It renders `n_scenes + heldout_scenes` rooms with the `synth` section's room and camera
-settings but its own seed stream and `pre`-prefixed ids, `frames_per_scene` frames each (the
-frame as `synth` + `sample-frames` deliver it to the VLM, and which objects cover each of the
-27 x 27 patches), builds the model of the `make_tiny_vlm` widths with a tokenizer trained on
-this split's question and caption text, computes the frozen vision tower's features once,
-and trains the projector and the LLM (`pipeline.vlm.pretrain`). Writes the model with
-`save_pretrained` (a drop-in for `make-tiny-vlm`'s) and a metrics JSON: the loss curve's ends
-and held-out-frame EM per question type with the full 729-token grid, the training grid
-density and no image (blind).
+settings (the object count may be its own: `objects_min`, `objects_max`) but its own seed
+stream and `pre`-prefixed ids, `frames_per_scene` frames each (the frame as `synth` +
+`sample-frames` deliver it to the VLM, and which objects cover each of the 27 x 27 patches),
+builds the model of the `make_tiny_vlm` widths with a tokenizer trained on this split's
+question and caption text, computes the frozen vision tower's features once, and trains the
+projector and the LLM (`pipeline.vlm.pretrain`). Writes the model with `save_pretrained` (a
+drop-in for `make-tiny-vlm`'s) and a metrics JSON: the loss curve's ends and held-out-frame
+EM per question type with the full 729-token grid, the training grid density and no image
+(blind).
 """
 
 from __future__ import annotations
@@ -50,6 +51,9 @@ class PretrainTinyVLMParams:
     n_scenes: int = param(160, ge=1)
     heldout_scenes: int = param(24, ge=1)
     frames_per_scene: int = param(8, ge=1)
+    # objects per room (null: the synth section's); the shipped model saw 4-10 per room
+    objects_min: int | None = param(None, ge=1)
+    objects_max: int | None = param(None, ge=1)
     tower_steps: int = param(0, ge=0)  # dense patch pretraining of the tower first (0: random)
     tower_batch: int = param(16, ge=1)  # frames per tower step
     tower_lr: float = param(2e-3, gt=0)
@@ -75,7 +79,10 @@ class PretrainTinyVLMParams:
     def relations(self) -> list[tuple[bool, str]]:
         return [(27 % self.stride == 0, f"stride must divide 27, not {self.stride}"),
                 (self.max_frames <= self.max_blocks,
-                 f"max_frames {self.max_frames} > max_blocks {self.max_blocks}")]
+                 f"max_frames {self.max_frames} > max_blocks {self.max_blocks}"),
+                (None in (self.objects_min, self.objects_max)
+                 or self.objects_min <= self.objects_max,  # type: ignore[operator]
+                 f"objects_min {self.objects_min} > objects_max {self.objects_max}")]
 
 
 @dataclasses.dataclass
@@ -90,13 +97,15 @@ def render_split(params: PretrainTinyVLMParams, synth: SynthParams, first: int, 
     """Frames, per-patch coverage and scene of rooms `first .. first + count - 1`."""
     K = intrinsics(synth.fov_deg, synth.color_width, synth.color_height)
     w, h = synth.color_width, synth.color_height
+    objects = (synth.objects_min if params.objects_min is None else params.objects_min,
+               synth.objects_max if params.objects_max is None else params.objects_max)
     scenes, coverage, rgb = [], [], []
     for index in track(range(first, first + count), f"pretrain-tiny-vlm: rendering {what}"):
         scene = generate_scene(
             f"pre{index:04d}_00", np.random.default_rng([params.seed, index, LAYOUT]),
             (synth.room_size_min, synth.room_size_max),
             (synth.room_height_min, synth.room_height_max),
-            (synth.objects_min, synth.objects_max), synth.stack_probability)
+            objects, synth.stack_probability)
         poses = sweep(scene, np.random.default_rng([params.seed, index, CAMERAS]),
                       params.frames_per_scene, (synth.camera_height_min, synth.camera_height_max))
         for c2w in poses:
