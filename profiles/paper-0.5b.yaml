@@ -44,6 +44,8 @@ pretrain_tiny_vlm:  # demo tooling, not in the DAG; splattalk pretrain-tiny-vlm:
   n_scenes: 120
   heldout_scenes: 24
   frames_per_scene: 8
+  objects_min: null  # objects per room; null: the synth section's
+  objects_max: null
   tower_steps: 500  # stage 0: the tower learns each patch's kind and colour (pipeline/vlm/tower.py)
   tower_batch: 16
   tower_lr: 3.0e-3

@@ -46,7 +46,9 @@ def rooms(tmp_path_factory) -> list[tuple[Views, torch.Tensor]]:
     """Two synthetic rooms: their views stores and token grids [F, 27, 27, D]."""
     root = tmp_path_factory.mktemp("lifted")
     params = dataclasses.replace(load_section(SynthParams, "synth", PROFILE),
-                                 n_train_scenes=2, n_val_scenes=0, frames_per_scene=16)
+                                 n_train_scenes=2, n_val_scenes=0, frames_per_scene=16,
+                                 objects_min=4, objects_max=10)  # the cluttered rooms it was
+    # calibrated on (the learning profile's own rooms hold 2-4 objects)
     synth.run(params, root / "scenes", root / "qa", root / "splits")
     sampling = dataclasses.replace(
         load_section(sample_frames.SampleFramesParams, "sample_frames", PROFILE), count=8)
