@@ -1,7 +1,9 @@
 """Does the pipeline learn? Held-out EM@1 per ScanQA question type for blind, majority,
 the 2D `frames` baseline (also on its tokens through the autoencoder) and SplatTalk zero-shot
-(entropy / fps / random / density, 1 vs all blocks), and the 3D model's depth abs-rel and
-PSNR on held-out views against baselines.
+(entropy / fps / random / density, 1 vs all blocks); the lift probe (`lift_probe.py`: what a
+linear probe of the 2D tokens reads from the decoded Gaussians, no LLM involved); and the 3D
+model's depth abs-rel and PSNR on held-out views against baselines. `--pictures DIR` writes a
+held-out room's preview and its top-down picture (`room_pictures.py`) there.
 
 Runs the real stages (`python -m pipeline.cli ...`) on the learning profile into `--work`;
 each stage skips what is already done, so a second run reuses the cached stages. The tiny
@@ -10,6 +12,7 @@ names) or is trained there when missing.
 
     python benchmarks/learning.py                        # profiles/learn.yaml + its VLM
     python benchmarks/learning.py --vlm DIR --work DIR2  # another trained VLM, another work dir
+    python benchmarks/learning.py --pictures docs/images  # the README's pictures
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from __future__ import annotations
 import argparse
 import collections
 import json
+import shutil
 import subprocess
 import sys
 import time
@@ -26,7 +30,10 @@ from pathlib import Path
 import numpy as np
 import torch
 import yaml
+from lift_probe import lift_rows, lift_table, read_scene
+from room_pictures import top_down
 
+from pipeline.artifacts.gaussians import read_parquet
 from pipeline.artifacts.qa import read_dataset
 from pipeline.artifacts.splits import read_split
 from pipeline.artifacts.tokens import create_tokens, open_tokens, read_frames
@@ -163,6 +170,16 @@ def geometry_table(geo: dict[str, dict[str, float]]) -> str:
                       for k, v in geo.items()))
 
 
+def pictures(work: Path, scene_id: str, out: Path) -> None:
+    """`out/learning_preview.png` (export-gaussians' preview of the room) and
+    `out/learning_top_down.png` (its Gaussians from above beside the scene graph)."""
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(work / "previews" / f"{scene_id}.png", out / "learning_preview.png")
+    fields = read_parquet(work / "gaussians" / f"{scene_id}.parquet", ["means", "colors"])
+    scene, _ = read_scene(work / "scenes", scene_id)
+    top_down(fields["means"], fields["colors"], scene).save(out / "learning_top_down.png")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--params", type=Path, default=Path("profiles/learn.yaml"))
@@ -171,6 +188,8 @@ def main() -> None:
                     help="a trained tiny VLM (default: the profile's extract_tokens.model, "
                          "the shipped models/tiny-llava-ov-2d; trained into it when missing)")
     ap.add_argument("--out", type=Path, default=None, help="write the tables (markdown) here")
+    ap.add_argument("--pictures", type=Path, default=None,
+                    help="write the first held-out room's preview and top-down picture here")
     ap.add_argument("--jobs", type=int, default=2,
                     help="select + answer variants run side by side (one thread each)")
     args = ap.parse_args()
@@ -255,8 +274,13 @@ def main() -> None:
                 w / "answers" / f"frames_{n_blocks}_ae" / "scanqa.jsonl")
     geo = geometry(w / "views", w / "targets", w / "splat", val_ids, train_ids,
                    profile["export_gaussians"])
+    lift = lift_rows(w, train_ids, val_ids,
+                     {f"{s} selection, {n_blocks} blocks": f"{s}_{n_blocks}" for s in SAMPLERS})
+    if args.pictures:
+        pictures(w, val_ids[0], args.pictures)
     n_q = len(read_dataset("scanqa", w / "qa", "val", {}))
-    text = (table(rows, n_q, len(val_ids)) + "\n" + geometry_table(geo)
+    text = (table(rows, n_q, len(val_ids)) + "\n" + lift_table(lift, len(val_ids)) + "\n"
+            + geometry_table(geo)
             + f"\n{time.time() - t0:.0f} s (this run, reusing what `--work` already held)\n")
     print(text)
     if args.out:
