@@ -204,13 +204,13 @@ train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values besi
   loss:
     rgb: 1.0
     lpips: 0.05
-    code_mse: 4.0  # learn profile: the codes learn faster (docs/learning.md, "The lift probe")
-    code_cosine: 4.0  # learn profile (paper: 1)
+    code_mse: 1.0
+    code_cosine: 1.0
     depth: 1.0  # learn profile (paper: 0): |log depth - log sensor depth|, context + target views
   model:
     backbone: lcnet_050  # paper: tf_efficientnetv2_s.in21k_ft_in1k
     pretrained: false  # paper: true
-    latent_dim: 32  # learn profile (demo 16; paper: 64)
+    latent_dim: 16  # paper: 64
     num_views: 4  # paper: 16
     num_planes: 32  # paper: 128
     depth_candidates: 32  # paper: 128
