@@ -210,7 +210,7 @@ train_splat:  # FreeSplat + language head (docs/freesplat.md); paper values besi
   model:
     backbone: lcnet_050  # paper: tf_efficientnetv2_s.in21k_ft_in1k
     pretrained: false  # paper: true
-    latent_dim: 16  # paper: 64
+    latent_dim: 32  # learn profile (demo 16; paper: 64): the codes and depth learn better
     num_views: 4  # paper: 16
     num_planes: 32  # paper: 128
     depth_candidates: 32  # paper: 128
