@@ -96,6 +96,22 @@ def _centred_cosine(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (a * b).sum(axis=1) / np.maximum(norm, 1e-12)
 
 
+def _cosines(tokens: np.ndarray, source: np.ndarray, patches: Items
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Centred cosine of each row of `tokens` with the 2D token of its `source` row (-1:
+    none, NaN), and the same with a shuffled pairing (its chance level); both centred on the
+    room's mean 2D token."""
+    mean_token = patches.tokens.mean(axis=0)
+    has = source >= 0
+    cosine = np.full(len(tokens), np.nan)
+    chance = np.full(len(tokens), np.nan)
+    centred = patches.tokens - mean_token
+    cosine[has] = _centred_cosine(tokens[has] - mean_token, centred[source[has]])
+    shuffled = np.random.default_rng(0).permutation(source[has])
+    chance[has] = _centred_cosine(tokens[has] - mean_token, centred[shuffled])
+    return cosine, chance
+
+
 def source_patches(means: np.ndarray, views_path: Path, store_path: Path, K_colour: np.ndarray
                    ) -> np.ndarray:
     """int64 [N]: the row of each Gaussian's source patch among the token store's tokens,
@@ -163,16 +179,7 @@ def oracle_items(work: Path, scene_id: str, patches: Items) -> Items:
     kind, colour = point_labels(scene, means, TOLERANCE)
     found = source_patches(means, work / "views" / f"{scene_id}.zarr",
                            work / "tokens" / f"{scene_id}.zarr", K)
-    mean_token = patches.tokens.mean(axis=0)
-    cosine = np.full(len(means), np.nan)
-    chance = np.full(len(means), np.nan)
-    has = found >= 0
-    cosine[has] = _centred_cosine(patches.tokens[own[has]] - mean_token,
-                                  patches.tokens[found[has]] - mean_token)
-    shuffled = np.random.default_rng(0).permutation(found[has])
-    chance[has] = _centred_cosine(patches.tokens[own[has]] - mean_token,
-                                  patches.tokens[shuffled] - mean_token)
-    return Items(patches.tokens[own], kind, colour, cosine, chance)
+    return Items(patches.tokens[own], kind, colour, *_cosines(patches.tokens[own], found, patches))
 
 
 def gaussian_items(work: Path, scene_id: str, decode: Callable[[np.ndarray], np.ndarray],
@@ -187,16 +194,8 @@ def gaussian_items(work: Path, scene_id: str, decode: Callable[[np.ndarray], np.
     source = source_patches(means, work / "views" / f"{scene_id}.zarr",
                             work / "tokens" / f"{scene_id}.zarr", K)
     has = source >= 0
-    mean_token = patches.tokens.mean(axis=0)
-    cosine = np.full(len(means), np.nan)
-    chance = np.full(len(means), np.nan)
-    cosine[has] = _centred_cosine(decoded[has] - mean_token,
-                                  patches.tokens[source[has]] - mean_token)
-    shuffled = np.random.default_rng(0).permutation(source[has])
-    chance[has] = _centred_cosine(decoded[has] - mean_token,
-                                  patches.tokens[shuffled] - mean_token)
     by_source = Items(decoded[has], patches.kind[source[has]], patches.colour[source[has]])
-    return Items(decoded, kind, colour, cosine, chance), by_source
+    return Items(decoded, kind, colour, *_cosines(decoded, source, patches)), by_source
 
 
 @dataclasses.dataclass
@@ -268,10 +267,6 @@ def lift_rows(work: Path, train_ids: list[str], val_ids: list[str],
     torch.set_num_threads(1)
     ae = load_autoencoder(work / "ae").eval()
 
-    def decode(codes: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            return ae.decode(torch.from_numpy(np.asarray(codes, np.float32))).numpy()
-
     def round_trip(x: np.ndarray) -> np.ndarray:
         with torch.no_grad():
             return ae(torch.from_numpy(x))[1].numpy()  # (codes, reconstruction)
@@ -279,16 +274,22 @@ def lift_rows(work: Path, train_ids: list[str], val_ids: list[str],
     probes = fit_probes(concat([patch_items(work, s) for s in train_ids]))
     held = {s: patch_items(work, s) for s in val_ids}
     flat = concat(list(held.values()))
-    through_ae = dataclasses.replace(flat, tokens=round_trip(flat.tokens))
-    mean_of = {s: h.tokens.mean(axis=0) for s, h in held.items()}
-    centred = np.concatenate([_centred_cosine(round_trip(h.tokens) - mean_of[s],
-                                              h.tokens - mean_of[s]) for s, h in held.items()])
+    # each room's tokens through the autoencoder, once; the cosine centred on its own mean
+    ae_held = {s: dataclasses.replace(h, tokens=round_trip(h.tokens)) for s, h in held.items()}
+    through_ae = concat(list(ae_held.values()))
+    centred = np.concatenate([
+        _centred_cosine(ae_held[s].tokens - h.tokens.mean(axis=0), h.tokens - h.tokens.mean(axis=0))
+        for s, h in held.items()])
     rows = reference_rows(probes, flat)
     rows["(a) 2D tokens of the held-out frames"] = row(probes, flat)
     rows["(b) the same through the autoencoder"] = {**row(probes, through_ae),
                                                    "cosine": float(centred.mean())}
     rows["(c) oracle: every context pixel at its sensor depth, its 2D token"] = row(
         probes, concat([oracle_items(work, s, held[s]) for s in val_ids]))
+    def decode(codes: np.ndarray) -> np.ndarray:  # the loaded autoencoder, not one per scene
+        with torch.no_grad():
+            return ae.decode(torch.from_numpy(np.asarray(codes, np.float32))).numpy()
+
     both = {s: gaussian_items(work, s, decode, held[s]) for s in val_ids}
     gaussians = {s: at_position for s, (at_position, _) in both.items()}
     rows["(c) every exported Gaussian, decoded"] = row(probes, concat(list(gaussians.values())))
